@@ -38,6 +38,7 @@ tracking); the reference delay is searched over 0-1 s (:mod:`msplab.platform.met
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
@@ -71,6 +72,10 @@ SHIP_FILTER_MARGIN = 60.0
 SHIP_MIN_RECORD = 300.0
 """Shortest record synthesised, s: the pipeline fits its high-pass to the heave statistics
 of the whole record, so short scenario runs take the start of the same 300 s reference."""
+
+
+_CHANNELS = itertools.count()
+"""Numbers for the virtual-bus channels of ``backend="can"`` runs (one bus per run)."""
 
 
 class ScenarioError(ValueError):
@@ -296,12 +301,61 @@ def _valve_summary(u: np.ndarray, start: int) -> dict[str, float]:
     }
 
 
+BACKENDS = ("loop", "twin", "can")
+"""How :func:`run_scenario` runs: ``"loop"`` the in-process loop of :mod:`msplab.platform.loop`
+on the twin; ``"twin"`` the hardware loop (:mod:`msplab.hardware.loop`) over
+:class:`~msplab.hardware.interface.TwinPlatform` (the nodes' firmware, DAC and status bits,
+in-process); ``"can"`` the hardware loop over :class:`~msplab.hardware.can_platform.CanPlatform`
+on a python-can ``virtual`` bus to the twin node, in lockstep: what would run on the rig."""
+
+
+def _fallbacks(ctrl: Any) -> dict[str, int]:
+    """Samples a controller (or the platform's three) fell back, by reason (empty for the SLMC)."""
+    inner = getattr(ctrl, "cylinders", None) or getattr(ctrl, "controllers", None) or (ctrl,)
+    total: dict[str, int] = {}
+    for c in inner:
+        for reason, count in getattr(c, "fallbacks", {}).items():
+            total[reason] = total.get(reason, 0) + int(count)
+    return total
+
+
+def _hardware_loop(backend: str, ctrl: Any, plant_params: Parameters, ref: np.ndarray, x0, single: bool, progress: bool) -> LoopResult:
+    """Run ``ctrl`` through the hardware loop on the twin (``backend`` "twin" or "can")."""
+    from msplab.hardware import loop as hardware_loop
+    from msplab.hardware.interface import TwinPlatform
+
+    rig = dict(rig_cylinders=1, cylinders=(1,)) if single else {}
+    node = None
+    if backend == "twin":
+        interface = TwinPlatform(plant_params, x0=x0, **rig)
+    else:
+        from msplab.hardware.can_platform import BusConfig, CanPlatform
+        from msplab.hardware.firmware import TwinRig
+        from msplab.hardware.node import TwinNode
+
+        config = BusConfig("virtual", f"msplab-scenario-{next(_CHANNELS)}")
+        node = TwinNode(config, TwinRig(plant_params, 1 if single else 3, x0=x0), clock="lockstep").start()
+        interface = CanPlatform(config, plant_params, cylinders=(1,) if single else (1, 2, 3), lockstep=True)
+    try:
+        log = hardware_loop.run(interface, ctrl, ref, progress=progress)
+    finally:
+        interface.close()
+        if node is not None:
+            node.stop()
+    if log.faults.get("rejected") or log.faults.get("stale_closed"):
+        raise ScenarioError(f"hardware loop on the {backend} backend: faults {log.faults}")
+    u = np.where(np.isfinite(log.u_applied), log.u_applied, log.u)
+    return LoopResult(log.t - log.t[0], log.r, log.y_used, np.full_like(log.y_used, np.nan), u)
+
+
 def run_scenario(
     scenario: str | Scenario,
     controller: str = "slmc",
     params: Parameters | str | None = None,
     duration: float | None = None,
     progress: bool = False,
+    plant_params: Parameters | str | None = None,
+    backend: str = "loop",
     **controller_options: Any,
 ) -> ScenarioResult:
     """Run a scenario closed loop on the nonlinear twin and score it.
@@ -314,25 +368,36 @@ def run_scenario(
         Actuator controller name (:func:`msplab.platform.controller_names`); the platform
         scenarios put one per cylinder behind :class:`PlatformController`.
     params : Parameters, str or None
-        Parameter set (None: ``"thesis"``).
+        Parameter set the controller is designed from (None: ``"thesis"``).
     duration : float or None
         Length in s (None: the scenario's); must exceed the metrics' ``skip`` plus 1 s.
     progress : bool
         Show a progress bar.
+    plant_params : Parameters, str or None
+        Parameter set of the twin the controller runs on (None: ``params``): a controller
+        designed on one set and run on another.
+    backend : str
+        :data:`BACKENDS`: ``"loop"`` (default), ``"twin"`` or ``"can"`` (through the
+        hardware interface, as on the rig).
     **controller_options
         Passed to the controller (e.g. ``friction_function=False``).
 
     Returns
     -------
     ScenarioResult
-        ``summary`` holds ``scenario``, ``controller``, ``params``, ``duration_s``,
-        ``window_s`` (metrics window), ``axes`` (per axis ``rms_mm``, ``rms_aligned_mm``,
-        ``delay_s``, ``peak_mm``, ``peak_aligned_mm``, or ``*_deg`` for pitch and roll),
-        ``valves`` (per valve reversals per second, chatter time and fractions), and for
-        platform runs ``lockdowns``; step scenarios add ``steps`` (overshoot, settling).
+        ``summary`` holds ``scenario``, ``controller``, ``params``, ``plant_params``,
+        ``backend``, ``duration_s``, ``window_s`` (metrics window), ``axes`` (per axis
+        ``rms_mm``, ``rms_aligned_mm``, ``delay_s``, ``peak_mm``, ``peak_aligned_mm``, or
+        ``*_deg`` for pitch and roll), ``valves`` (per valve reversals per second, chatter
+        time and fractions), ``fallbacks`` (samples whose command came from a controller's
+        fallback, by reason), for platform runs ``lockdowns``, and for step scenarios
+        ``steps`` (overshoot, settling).
     """
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    if backend not in BACKENDS:
+        raise ScenarioError(f"backend {backend!r}: allowed {', '.join(BACKENDS)}")
     params = resolve(params)
+    plant = params if plant_params is None else resolve(plant_params)
     duration = sc.duration if duration is None else duration
     if not (math.isfinite(duration) and duration >= sc.skip + MAX_DELAY + 1.0):
         raise ScenarioError(
@@ -340,22 +405,27 @@ def run_scenario(
             f"(metrics skip {sc.skip:g} s plus the {MAX_DELAY:g} s delay search plus 1 s)"
         )
     if sc.mass_load:
-        params = replace(params, actuator=replace(params.actuator, mass_load=params.actuator.mass_load + sc.mass_load))
+        plant = replace(plant, actuator=replace(plant.actuator, mass_load=plant.actuator.mass_load + sc.mass_load))
     t = np.arange(int(round(duration / DT))) * DT
     ref = np.asarray(sc.reference(t, params), float)
     start = int(round(sc.skip / DT))
-    if sc.kind == "single":
+    single = sc.kind == "single"
+    if single:
         ctrl = make_controller(controller, params, **controller_options)
-        plant = twin.single(params)
-        loop = run(ctrl, plant, ref, x0=float(ref[0]), progress=progress, description=sc.name)
+        x0: Any = float(ref[0])
+    else:
+        ctrl = PlatformController.from_params(params, controller, **controller_options)
+        strokes = ctrl.stroke_references(ref)
+        x0 = strokes[0]
+    if backend == "loop":
+        loop = run(ctrl, twin.single(plant) if single else twin.platform(plant), ref, x0=x0, progress=progress, description=sc.name)
+    else:
+        loop = _hardware_loop(backend, ctrl, plant, ref, x0, single, progress)
+    if single:
         axes = {"x": (loop.y[:, 0], ref)}
         valves = {"x": loop.u_valve[:, 0]}
         extra: dict[str, Any] = {}
     else:
-        ctrl = PlatformController.from_params(params, controller, **controller_options)
-        strokes = ctrl.stroke_references(ref)
-        plant = twin.platform(params)
-        loop = run(ctrl, plant, ref, x0=strokes[0], progress=progress, description=sc.name)
         if ctrl.lockdowns:
             raise ScenarioError(
                 f"scenario {sc.name}: the platform locked down ({ctrl.lockdowns} times); roll or "
@@ -371,10 +441,13 @@ def run_scenario(
         "controller": controller,
         "controller_options": controller_options,
         "params": params.name,
+        "plant_params": plant.name,
+        "backend": backend,
         "duration_s": duration,
         "window_s": [start * DT, duration],
         "axes": {name: axis_summary(name, y, r, start) for name, (y, r) in axes.items()},
         "valves": {name: _valve_summary(u, start) for name, u in valves.items()},
+        "fallbacks": _fallbacks(ctrl),
         **extra,
     }
     if sc.steps:

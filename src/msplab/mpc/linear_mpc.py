@@ -1,0 +1,451 @@
+"""Linear MPC of one actuator with reference preview, on the EKF's estimate.
+
+Per 10 ms sample k, with the EKF estimate ``z = (x, xdot, xddot, d)`` of
+:mod:`msplab.mpc.observer`, the preview ``r[0..N]`` (m) and the control ``u_prev`` (V)
+held over the last sample, the controller solves the QP over the controls
+``U = (u_0 .. u_{N-1})`` (V, after the friction function)::
+
+    min  sum_{j=1..N}  q_x (x_j - r_j)^2 + q_v (xdot_j - rdot_j)^2
+       + sum_{j=0..N-1} r_du (u_j - u_{j-1})^2 + r_u u_j^2              (u_{-1} = u_prev)
+    s.t. z_{j+1} = Phi z_j + Gamma u_j,  z_0 = z                      (linear model + offset)
+         -(5 - V_low) <= u_j <= 5 - V_hi                              (the friction function's
+                                                                       linear range: valve 0..10 V)
+         |u_j - u_{j-1}| <= du_max                                    (input rate, if finite)
+         margin <= x_j <= stroke - margin                             (the stroke margin)
+
+``rdot_j`` is the preview's central difference. The QP is built once as CasADi
+expressions in ``U`` and the parameter vector ``(z, r_1..r_N, u_prev)`` and handed to
+``casadi.qpsol`` (plugin :attr:`MPCSettings.solver`). The default is ``daqp``, the fastest
+of the plugins this CasADi ships on this QP and one whose generated C compiles (against
+the ``daqp`` headers and ``libdaqpstat.a`` that ship inside the ``casadi`` package);
+``qrqp`` generates fully self-contained C but is about five times slower; ``qpoases``,
+``proxqp`` and ``highs`` do not generate C (``benchmarks/bench_qpsol.py`` measures them).
+Every solve gets the previous solution shifted one sample as its initial guess (used by
+the plugins that take one). The first control
+goes through the friction function of fig. 5.10 to the valve.
+
+Fallback
+--------
+The thesis's SLMC (:class:`msplab.platform.slmc.SLMC`, same parameter set and cylinder)
+steps alongside on every sample so its filters are warm. When the QP fails (solver
+status not success, e.g. an infeasible stroke constraint or the iteration limit) or its
+solve takes longer than :attr:`MPCSettings.deadline`, the sample's command is the
+fallback's (the SLMC's, or 5 V closed with ``fallback="closed"``); each such sample is
+counted in :attr:`LinearMPC.fallbacks` by reason.
+
+Reference monitoring
+--------------------
+As the SLMC's (section 6.4): once the reference has been constant for more than
+``hold_steps`` samples and ``|r_0 - y| < hold_band``, the valve is closed (stick-slip
+would otherwise make a limit cycle about a fixed set point).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from msplab.models.friction_function import valve_expr
+from msplab.models.kinematics import STROKE_MARGIN
+from msplab.models.linear import LinearModel, linear_model
+from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
+from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model
+from msplab.platform.controller import ControllerError
+from msplab.platform.slmc import SLMC
+
+SOLVERS = ("daqp", "qrqp", "qpoases", "osqp", "proxqp", "highs")
+"""``casadi.qpsol`` plugins the MPC accepts (those this CasADi ships that solve it)."""
+FALLBACKS = ("slmc", "closed")
+"""What a failed or late solve falls back to."""
+FALLBACK_REASONS = ("solver", "deadline")
+"""Keys of :attr:`LinearMPC.fallbacks`."""
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Numbers of one linear MPC (SI units, V for voltages)."""
+
+    horizon: int = 25
+    """Prediction horizon N, samples (10 ms each)."""
+    q_position: float = 1.0e6
+    """Weight on the position error, 1/m^2."""
+    q_velocity: float = 1.0e3
+    """Weight on the velocity error, s^2/m^2."""
+    r_rate: float = 1.0
+    """Weight on the control's change per sample, 1/V^2."""
+    r_input: float = 0.0
+    """Weight on the control itself, 1/V^2."""
+    rate_limit: float = math.inf
+    """Largest change of the control per sample, V (inf: no rate constraint)."""
+    stroke_margin: float = STROKE_MARGIN
+    """Clearance the predicted position keeps from each end stop, m."""
+    solver: str = "daqp"
+    """``casadi.qpsol`` plugin (:data:`SOLVERS`)."""
+    max_iter: int = 100
+    """Iteration limit of the QP solver."""
+    deadline: float = 5.0e-3
+    """Solve-time budget, s; a slower solve is discarded for the fallback (inf: none)."""
+    fallback: str = "slmc"
+    """``"slmc"`` or ``"closed"`` (:data:`FALLBACKS`)."""
+    reference_monitoring: bool = True
+    """Close the valve on a constant, reached reference (as the SLMC, section 6.4)."""
+    hold_steps: int = 10
+    """Reference monitoring engages after this many samples of a constant reference."""
+    hold_band: float = 2.0e-3
+    """... while the measured error is below this, m."""
+    sigma_u: float = ObserverTuning.sigma_u
+    """Observer: input-equivalent process noise, V (:class:`ObserverTuning`)."""
+    sigma_d: float = ObserverTuning.sigma_d
+    """Observer: offset random walk per sample, V."""
+    noise_std: float = 0.0
+    """Observer: encoder noise on top of quantisation, m."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.horizon, int) and 2 <= self.horizon <= 200):
+            raise ControllerError(f"MPCSettings.horizon = {self.horizon!r}: must be an integer in [2, 200]")
+        for name in ("q_position", "q_velocity", "r_rate", "r_input", "hold_band"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ControllerError(f"MPCSettings.{name} = {value!r}: must be finite and >= 0")
+        if not self.q_position > 0.0:
+            raise ControllerError(f"MPCSettings.q_position = {self.q_position!r}: must be > 0")
+        if not self.rate_limit > 0.0:
+            raise ControllerError(f"MPCSettings.rate_limit = {self.rate_limit!r} V: must be > 0 (inf: none)")
+        if not self.deadline > 0.0:
+            raise ControllerError(f"MPCSettings.deadline = {self.deadline!r} s: must be > 0 (inf: none)")
+        if not (math.isfinite(self.stroke_margin) and self.stroke_margin >= 0.0):
+            raise ControllerError(f"MPCSettings.stroke_margin = {self.stroke_margin!r} m: must be finite and >= 0")
+        if self.solver not in SOLVERS:
+            raise ControllerError(f"MPCSettings.solver = {self.solver!r}: allowed {', '.join(SOLVERS)}")
+        if self.fallback not in FALLBACKS:
+            raise ControllerError(f"MPCSettings.fallback = {self.fallback!r}: allowed {', '.join(FALLBACKS)}")
+        for name in ("max_iter", "hold_steps"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ControllerError(f"MPCSettings.{name} = {value!r}: must be an integer >= 1")
+        ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std)
+
+    @property
+    def tuning(self) -> ObserverTuning:
+        """The observer's noise figures."""
+        return ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std)
+
+
+def _solver_options(settings: MPCSettings) -> dict[str, Any]:
+    """Options of the qpsol plugin: quiet, bounded iterations, no exception on failure."""
+    common: dict[str, Any] = {"error_on_fail": False}
+    n = settings.max_iter
+    plugin = {
+        "qrqp": {"print_iter": False, "print_header": False, "print_info": False, "max_iter": n},
+        "qpoases": {"printLevel": "none", "nWSR": n},
+        "osqp": {"osqp": {"verbose": False, "max_iter": 50 * n}},
+        "daqp": {"daqp": {"iter_limit": n}},
+        "proxqp": {"proxqp": {"max_iter": n}},
+        "highs": {"highs": {"output_flag": False}},
+    }[settings.solver]
+    return {**common, **plugin}
+
+
+@dataclass(frozen=True)
+class MPCProblem:
+    """The MPC's QP for one model and settings (module docstring).
+
+    Attributes
+    ----------
+    solver : casadi.Function
+        ``casadi.qpsol`` over ``U`` (N,) with parameter ``p = (z[4], r[1..N], u_prev)``.
+    lbx, ubx : ndarray, shape (N,)
+        Control bounds, V.
+    lbg, ubg : ndarray
+        Bounds of the constraint rows (rate rows first, then stroke rows).
+    horizon : int
+    """
+
+    solver: ca.Function
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    horizon: int
+
+    @property
+    def n_params(self) -> int:
+        return 4 + self.horizon + 1
+
+
+def build_problem(
+    model: LinearModel, settings: MPCSettings, V_hi: float, V_low: float, stroke: float, dt: float = SAMPLE_TIME
+) -> MPCProblem:
+    """The QP of the module docstring for ``model``, offsets ``V_hi``/``V_low`` (V) and ``stroke`` (m)."""
+    N = settings.horizon
+    Phi, Gamma = augmented_matrices(model, dt)
+    U = ca.SX.sym("U", N)
+    z0 = ca.SX.sym("z", 4)
+    r = ca.SX.sym("r", N)  # r_1 .. r_N
+    u_prev = ca.SX.sym("u_prev")
+    p = ca.vertcat(z0, r, u_prev)
+    # the velocity reference at j = 1 differences r_2 against "now": the estimate's position
+    ref = [z0[0]] + [r[j] for j in range(N)]
+    Phi_dm, Gamma_dm = ca.DM(Phi), ca.DM(Gamma)
+    z = z0
+    cost = 0
+    rate_rows, stroke_rows = [], []
+    last = u_prev
+    for j in range(N):
+        du = U[j] - last
+        cost += settings.r_rate * du**2 + settings.r_input * U[j] ** 2
+        rate_rows.append(du)
+        last = U[j]
+        z = ca.mtimes(Phi_dm, z) + Gamma_dm * U[j]
+        k = j + 1
+        cost += settings.q_position * (z[0] - ref[k]) ** 2
+        if settings.q_velocity:
+            ahead, span = (ref[k + 1], 2 * dt) if k < N else (ref[k], dt)
+            cost += settings.q_velocity * (z[1] - (ahead - ref[k - 1]) / span) ** 2
+        stroke_rows.append(z[0])
+    rows, lbg, ubg = [], [], []
+    if math.isfinite(settings.rate_limit):
+        rows += rate_rows
+        lbg += [-settings.rate_limit] * N
+        ubg += [settings.rate_limit] * N
+    rows += stroke_rows
+    lbg += [settings.stroke_margin] * N
+    ubg += [stroke - settings.stroke_margin] * N
+    qp = {"x": U, "p": p, "f": cost, "g": ca.vertcat(*rows)}
+    solver = ca.qpsol("mpc_qp", settings.solver, qp, _solver_options(settings))
+    lbx = np.full(N, -(5.0 - V_low))
+    ubx = np.full(N, 5.0 - V_hi)
+    return MPCProblem(solver, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
+
+
+class LinearMPC:
+    """MPC + EKF of one actuator behind the controller protocol (module docstring).
+
+    Parameters
+    ----------
+    model : LinearModel
+        Design model (5.19-5.24).
+    settings : MPCSettings
+    control : ControlParameters
+        Offsets of the friction function (and the SLMC fallback's phi).
+    stroke : float
+        Stroke length, m.
+    fallback : Controller or None
+        Controller whose command replaces a failed solve (None: valve closed).
+
+    Attributes
+    ----------
+    preview : int
+        Reference samples read per step (horizon + 1).
+    fallbacks : Counter
+        Samples that used the fallback, by reason (:data:`FALLBACK_REASONS`), since reset.
+    solves : int
+        QPs solved since reset.
+    solve_times : list of float
+        Wall time of each solve, s (since reset).
+    estimate : ndarray, shape (4,)
+        The EKF's estimate of the last step.
+    u : float
+        Control of the last step, V (0 while the valve is held closed).
+    held : bool
+        Reference monitoring closed the valve on the last step.
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        settings: MPCSettings,
+        control: ControlParameters,
+        stroke: float,
+        fallback: Any | None = None,
+    ) -> None:
+        self.model = model
+        self.settings = settings
+        self.control = control
+        self.stroke = stroke
+        self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke)
+        self.observer = EKF(linear_observer_model(model, settings.tuning))
+        self.fallback = fallback
+        self.preview = settings.horizon + 1
+        self._u_lo, self._u_hi = -(5.0 - control.V_low), 5.0 - control.V_hi
+        self.reset()
+
+    @classmethod
+    def from_params(
+        cls, params: Parameters | str | None = None, cylinder: int | None = None, **options: Any
+    ) -> "LinearMPC":
+        """The MPC for a parameter set: the linear model of ``params.linear``, offsets of
+        ``params.control`` (single actuator) or of Table 7.1's cylinder ``cylinder``.
+
+        Parameters
+        ----------
+        params : Parameters, str or None
+            Parameter set (None: ``"thesis"``).
+        cylinder : int or None
+            None: the single actuator; 0, 1, 2: platform cylinder 1, 2, 3.
+        **options
+            :class:`MPCSettings` fields (``horizon=30``, ``rate_limit=0.2``, ...).
+
+        Raises
+        ------
+        ControllerError
+            For an unknown option or cylinder, or a value out of range.
+        """
+        params = resolve(params)
+        if cylinder is None:
+            control = params.control
+        elif isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders):
+            control = params.cylinders[cylinder]
+        else:
+            raise ControllerError(
+                f"MPC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
+            )
+        names = {f.name for f in fields(MPCSettings)}
+        unknown = sorted(set(options) - names)
+        if unknown:
+            raise ControllerError(f"unknown MPC options {unknown}; allowed: {sorted(names)} and cylinder")
+        settings = replace(MPCSettings(), **options)
+        fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
+        return cls(linear_model(params.linear), settings, control, params.actuator.stroke, fallback)
+
+    def reset(self) -> None:
+        """Forget the estimate, the warm start, the counters and the reference monitor."""
+        self.observer.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
+        N = self.settings.horizon
+        self._U = np.zeros(N)
+        self._lam_x = np.zeros(N)
+        self._lam_g = np.zeros(self.problem.lbg.size)
+        self._u_prev = 0.0
+        self._r_prev = math.nan
+        self._same = 0
+        self.fallbacks: Counter = Counter()
+        self.solves = 0
+        self.solve_times: list[float] = []
+        self.estimate = np.zeros(4)
+        self.u = 0.0
+        self.held = False
+
+    def _finite(self, value: float, what: str, t: float) -> float:
+        if not math.isfinite(value):
+            raise ControllerError(f"MPC.step at t = {t!r} s: {what} = {value!r} m is not finite")
+        return value
+
+    def _preview(self, r: Any, t: float) -> np.ndarray:
+        arr = np.asarray(r, float).reshape(-1)
+        if arr.size < self.preview:
+            raise ControllerError(
+                f"MPC.step at t = {t!r} s: reference preview has {arr.size} samples, needs {self.preview} (horizon + 1)"
+            )
+        arr = arr[: self.preview]
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise ControllerError(f"MPC.step at t = {t!r} s: reference r[{bad[0]}] = {arr[bad[0]]!r} m is not finite")
+        return arr
+
+    def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:
+        """Solve the QP for estimate ``z`` (4,), preview ``r`` (N + 1,) m and ``u_prev`` V.
+
+        Returns
+        -------
+        (U, success, seconds) : ndarray of shape (N,), bool, float
+        """
+        N = self.settings.horizon
+        p = np.concatenate([z, r[1 : N + 1], [u_prev]])
+        x0 = np.concatenate([self._U[1:], self._U[-1:]])
+        lam_x0 = np.concatenate([self._lam_x[1:], [0.0]])
+        start = time.perf_counter()
+        sol = self.problem.solver(
+            x0=x0, p=p, lbx=self.problem.lbx, ubx=self.problem.ubx, lbg=self.problem.lbg, ubg=self.problem.ubg,
+            lam_x0=lam_x0, lam_g0=self._lam_g,
+        )
+        seconds = time.perf_counter() - start
+        U = np.asarray(sol["x"], float).reshape(-1)
+        success = bool(self.problem.solver.stats()["success"]) and bool(np.all(np.isfinite(U)))
+        if success:
+            self._U = U
+            self._lam_x = np.asarray(sol["lam_x"], float).reshape(-1)
+            self._lam_g = np.asarray(sol["lam_g"], float).reshape(-1)
+        return U, success, seconds
+
+    def step(self, t: float, y: Any, r: Any) -> float:
+        """One sample: EKF update, QP, friction function (module docstring).
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s (error messages only).
+        y : float
+            Measured position, m.
+        r : array_like, shape (>= horizon + 1,)
+            Reference preview, m (r[0] now).
+
+        Returns
+        -------
+        float
+            Valve voltage, V in [0, 10].
+
+        Raises
+        ------
+        ControllerError
+            For a non-finite measurement or reference, or a preview that is too short
+            (the controller's state is left as it was).
+        """
+        y = self._finite(float(np.asarray(y, float).reshape(-1)[0]), "measured position y", t)
+        ref = self._preview(r, t)
+        s = self.settings
+        fallback_valve = VALVE_CLOSED
+        fallback_u = 0.0
+        if self.fallback is not None:
+            fallback_valve = float(self.fallback.step(t, y, ref))
+            fallback_u = min(max(float(self.fallback.u), self._u_lo), self._u_hi)
+        z = self.observer.step(y, self._u_prev)
+        self.estimate = z
+        if abs(ref[0] - self._r_prev) <= 1e-9:
+            self._same += 1
+        else:
+            self._same = 1
+        self._r_prev = ref[0]
+        if s.reference_monitoring and self._same > s.hold_steps and abs(ref[0] - y) < s.hold_band:
+            self.held = True
+            self._u_prev = self.u = 0.0
+            return VALVE_CLOSED
+        self.held = False
+        U, success, seconds = self.solve(z, ref, self._u_prev)
+        self.solves += 1
+        self.solve_times.append(seconds)
+        if not success or seconds > s.deadline:
+            self.fallbacks["solver" if not success else "deadline"] += 1
+            self._u_prev = self.u = fallback_u
+            return fallback_valve
+        u = float(U[0])
+        self._u_prev = self.u = u
+        return float(valve_expr(u, self.control.V_hi, self.control.V_low))
+
+    def step_function(self) -> ca.Function:
+        """``mpc_step(z[4], r[N+1], u_prev, U0[N], lam_x0[N], lam_g0[m]) -> (u_valve, u, U[N], lam_x[N], lam_g[m])``.
+
+        The QP solve and friction function of one sample (no observer, no fallback) as a
+        CasADi Function for code generation, warm-start in and out as :meth:`solve` uses it.
+        """
+        P = self.problem
+        N = P.horizon
+        m = P.lbg.size
+        z, r, u_prev = ca.MX.sym("z", 4), ca.MX.sym("r", N + 1), ca.MX.sym("u_prev")
+        U0, lx, lg = ca.MX.sym("U0", N), ca.MX.sym("lam_x0", N), ca.MX.sym("lam_g0", m)
+        sol = P.solver(
+            x0=U0, p=ca.vertcat(z, r[1:], u_prev), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg, lam_x0=lx, lam_g0=lg
+        )
+        u = sol["x"][0]
+        uv = valve_expr(u, self.control.V_hi, self.control.V_low)
+        return ca.Function(
+            "mpc_step", [z, r, u_prev, U0, lx, lg], [uv, u, sol["x"], sol["lam_x"], sol["lam_g"]],
+            ["z", "r", "u_prev", "U0", "lam_x0", "lam_g0"], ["u_valve", "u", "U", "lam_x", "lam_g"],
+        )

@@ -1,0 +1,242 @@
+"""The EKF observer of one actuator: position, velocity, acceleration and an input offset.
+
+Model
+-----
+The linear model of :mod:`msplab.models.linear` (5.23, states ``s = (x, xdot, xddot)``,
+input the control ``u`` after the friction function), discretised by zero-order hold at
+10 ms, with an input-disturbance state ``d`` (V) added to the control::
+
+    s[k+1] = Ad s[k] + Bd (u[k] + d[k])
+    d[k+1] = d[k] + w_d[k]                    (random walk)
+    y[k]   = x[k] + v[k]                      (encoder)
+
+``d`` absorbs whatever makes the plant's velocity differ from ``K_v u`` at low frequency
+(valve offsets not matching the friction function's, a load, a gain error), so a
+controller that subtracts it tracks without a steady offset. Filtering runs through
+filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter`, with the state transition and
+its Jacobian from CasADi (``predict_x`` is overridden, as filterpy's docs suggest for a
+nonlinear transition); for this linear model the Jacobian is constant and the EKF is the
+Kalman filter, but the same class runs any discrete model given as CasADi Functions.
+
+Tuning
+------
+- Measurement noise: the encoder quantises to q = 15 pi / 128 mm, a uniform error of
+  variance ``R = q^2 / 12`` (1.13e-8 m^2), plus any noise variance the caller adds.
+- Process noise: the model's error is carried as an input-equivalent white noise ``w_u``
+  (V, std ``sigma_u``) on the control, entering through ``Bd`` like the control does,
+  and the disturbance's random walk ``w_d`` (V per sample, std ``sigma_d``):
+  ``Q = G diag(sigma_u^2, sigma_d^2) G^T`` with ``G = [[Bd, 0], [0, 1]]``. ``sigma_u``
+  sets how much the filter trusts the model's acceleration between counts, ``sigma_d``
+  how fast the offset estimate follows a change (its time constant is set by the ratio
+  ``sigma_d / sigma_u`` and R).
+
+Sample order: at sample k the filter predicts with the control held over the previous
+sample, then updates with the position read at k; the controller then acts on the
+updated estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from msplab.models.linear import LinearModel
+from msplab.models.parameters import SAMPLE_TIME
+from msplab.twin import ENCODER_STEP
+
+QUANTISATION_VARIANCE = ENCODER_STEP**2 / 12.0
+"""Variance of the encoder's rounding error, m^2 (q^2 / 12)."""
+
+STATE_NAMES = ("x", "xdot", "xddot", "d")
+"""Observer states: position m, velocity m/s, acceleration m/s^2, input offset V."""
+
+
+@dataclass(frozen=True)
+class ObserverTuning:
+    """Noise figures of the observer (module docstring, "Tuning")."""
+
+    sigma_u: float = 0.05
+    """Std of the input-equivalent process noise, V."""
+    sigma_d: float = 0.01
+    """Std of the offset's random walk per 10 ms sample, V."""
+    noise_std: float = 0.0
+    """Std of the encoder noise on top of quantisation, m."""
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_u", "sigma_d", "noise_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"ObserverTuning.{name} = {value!r}: must be finite and >= 0")
+        if self.sigma_u == 0.0 and self.sigma_d == 0.0:
+            raise ValueError("ObserverTuning: sigma_u and sigma_d are both 0, the filter would stop listening")
+
+    @property
+    def R(self) -> float:
+        """Measurement variance, m^2: quantisation plus encoder noise."""
+        return QUANTISATION_VARIANCE + self.noise_std**2
+
+
+def augmented_matrices(model: LinearModel, dt: float = SAMPLE_TIME) -> tuple[np.ndarray, np.ndarray]:
+    """``(Phi, Gamma)`` of the augmented model ``z+ = Phi z + Gamma u``, shapes (4, 4), (4, 1)."""
+    Ad, Bd, _ = model.discrete(dt)
+    Phi = np.zeros((4, 4))
+    Phi[:3, :3] = Ad
+    Phi[:3, 3:] = Bd
+    Phi[3, 3] = 1.0
+    Gamma = np.zeros((4, 1))
+    Gamma[:3] = Bd
+    return Phi, Gamma
+
+
+@dataclass(frozen=True)
+class ObserverModel:
+    """A discrete model the EKF runs, as CasADi Functions.
+
+    Attributes
+    ----------
+    f : casadi.Function
+        ``f(z[n], u) -> z_next[n]``: one sample of the model.
+    F : casadi.Function
+        ``F(z[n], u) -> dfdz[n, n]``: its Jacobian (CasADi AD).
+    h : casadi.Function
+        ``h(z[n]) -> y``: the measured position, m.
+    H : casadi.Function
+        ``H(z[n]) -> dhdz[1, n]``.
+    Q : ndarray, shape (n, n)
+        Process noise covariance per sample.
+    R : float
+        Measurement variance, m^2.
+    """
+
+    f: ca.Function
+    F: ca.Function
+    h: ca.Function
+    H: ca.Function
+    Q: np.ndarray
+    R: float
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self.f.size1_in(0)
+
+
+def linear_observer_model(model: LinearModel, tuning: ObserverTuning = ObserverTuning(), dt: float = SAMPLE_TIME) -> ObserverModel:
+    """The offset-augmented linear model (module docstring) for ``model`` at ``dt`` (s)."""
+    Phi, Gamma = augmented_matrices(model, dt)
+    z, u = ca.SX.sym("z", 4), ca.SX.sym("u")
+    z_next = ca.mtimes(ca.DM(Phi), z) + ca.DM(Gamma) * u
+    f = ca.Function("observer_f", [z, u], [z_next], ["z", "u"], ["z_next"])
+    F = ca.Function("observer_F", [z, u], [ca.jacobian(z_next, z)], ["z", "u"], ["dfdz"])
+    h = ca.Function("observer_h", [z], [z[0]], ["z"], ["y"])
+    H = ca.Function("observer_H", [z], [ca.jacobian(z[0], z)], ["z"], ["dhdz"])
+    G = np.zeros((4, 2))
+    G[:3, 0:1] = Gamma[:3]
+    G[3, 1] = 1.0
+    Q = G @ np.diag([tuning.sigma_u**2, tuning.sigma_d**2]) @ G.T
+    return ObserverModel(f, F, h, H, Q, tuning.R)
+
+
+class _CasadiEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`."""
+
+    def __init__(self, model: ObserverModel) -> None:
+        super().__init__(dim_x=model.n, dim_z=1)
+        self._model = model
+
+    def predict_x(self, u=0.0) -> None:
+        x = self.x[:, 0]
+        self.F = np.asarray(self._model.F(x, u), float)
+        self.x = np.asarray(self._model.f(x, u), float).reshape(-1, 1)
+
+
+class EKF:
+    """The observer of one actuator (module docstring).
+
+    Parameters
+    ----------
+    model : ObserverModel
+        Discrete model, noise covariances.
+    P0 : array_like, shape (n,)
+        Initial variances (diagonal of P). Default: position R, velocity (0.05 m/s)^2,
+        acceleration (1 m/s^2)^2, offset (0.3 V)^2.
+
+    Attributes
+    ----------
+    z : ndarray, shape (n,)
+        Last estimate (after the update), in :data:`STATE_NAMES` units.
+    P : ndarray, shape (n, n)
+        Its covariance.
+    """
+
+    def __init__(self, model: ObserverModel, P0=None) -> None:
+        self.model = model
+        if P0 is None:
+            P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
+        self.P0 = np.diag(np.asarray(P0, float))
+        self._hx = lambda x: np.asarray(model.h(x[:, 0]), float).reshape(1)
+        self._Hj = lambda x: np.asarray(model.H(x[:, 0]), float).reshape(1, -1)
+        self._filter = _CasadiEKF(model)
+        self._filter.Q = model.Q
+        self._filter.R = np.array([[model.R]])
+        self.reset()
+
+    def reset(self, y0: float | None = None) -> None:
+        """Forget the estimate; the next :meth:`step` starts at rest at its measurement."""
+        self._started = y0 is not None
+        self._filter.x = np.zeros((self.model.n, 1))
+        if y0 is not None:
+            self._filter.x[0, 0] = y0
+        self._filter.P = self.P0.copy()
+
+    @property
+    def z(self) -> np.ndarray:
+        return self._filter.x[:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._filter.P.copy()
+
+    def step(self, y: float, u_prev: float) -> np.ndarray:
+        """Predict with the control ``u_prev`` (V) held over the last sample, update with ``y`` (m).
+
+        The first call after :meth:`reset` only initialises the position to ``y``.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            The updated estimate.
+        """
+        if not self._started:
+            self._started = True
+            self._filter.x[0, 0] = y
+            self._filter.update(np.array([y]), self._Hj, self._hx)
+            return self.z
+        self._filter.predict(u=u_prev)
+        self._filter.update(np.array([y]), self._Hj, self._hx)
+        return self.z
+
+    def step_function(self) -> ca.Function:
+        """``ekf_step(z[n], P[n,n], u, y) -> (z_next[n], P_next[n,n])``: one predict and update.
+
+        The same equations as filterpy's ``predict`` then ``update`` (Joseph form), as a
+        CasADi Function for code generation; the tests check it against :meth:`step`.
+        """
+        m = self.model
+        n = m.n
+        z, u, y = ca.SX.sym("z", n), ca.SX.sym("u"), ca.SX.sym("y")
+        P = ca.SX.sym("P", n, n)
+        F = m.F(z, u)
+        zp = m.f(z, u)
+        Pp = ca.mtimes([F, P, F.T]) + ca.DM(m.Q)
+        H = m.H(zp)
+        S = ca.mtimes([H, Pp, H.T]) + m.R
+        K = ca.mtimes(Pp, H.T) / S
+        z_next = zp + K * (y - m.h(zp))
+        I_KH = ca.DM.eye(n) - ca.mtimes(K, H)
+        P_next = ca.mtimes([I_KH, Pp, I_KH.T]) + m.R * ca.mtimes(K, K.T)
+        return ca.Function("ekf_step", [z, P, u, y], [z_next, P_next], ["z", "P", "u", "y"], ["z_next", "P_next"])
