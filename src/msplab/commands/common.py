@@ -32,6 +32,30 @@ def params_from_args(args: argparse.Namespace) -> Parameters:
     return preset(args.params)
 
 
+def params_from_text(text: str, option: str) -> Parameters:
+    """A parameter set from a preset name or a JSON file path (the value of ``option``)."""
+    if text in preset_names():
+        return preset(text)
+    if text.endswith(".json") or "/" in text:
+        return load_json(text)
+    raise CliError(f"{option} {text!r}: not a preset ({', '.join(preset_names())}) nor a .json file")
+
+
+def add_plant_params_option(parser: argparse.ArgumentParser) -> None:
+    """``--plant-params NAME|FILE``: the twin runs on this set, the controller is designed on --params."""
+    parser.add_argument(
+        "--plant-params", metavar="NAME|FILE",
+        help="parameter set of the twin (preset or JSON; default: the design set): the controller is "
+        "designed on --params/--params-file and run on this plant",
+    )
+
+
+def plant_params_from_args(args: argparse.Namespace) -> Parameters | None:
+    """The ``--plant-params`` set, or None when not given."""
+    text = getattr(args, "plant_params", None)
+    return None if text is None else params_from_text(text, "--plant-params")
+
+
 def add_output_options(parser: argparse.ArgumentParser, plot: bool = True) -> None:
     """``--json`` and, where a picture helps, ``--plot FILE``."""
     parser.add_argument("--json", action="store_true", help="print one JSON object")

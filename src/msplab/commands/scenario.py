@@ -11,14 +11,16 @@ from msplab.commands.common import (
     CliError,
     add_output_options,
     add_params_options,
+    add_plant_params_option,
     emit,
     finite_positive,
     params_from_args,
+    plant_params_from_args,
     pyplot,
     show_progress,
 )
 from msplab.platform.controller import ControllerError, controller_names
-from msplab.platform.scenarios import SCENARIOS, STROKE_AXES, ScenarioError, ScenarioResult, run_scenario
+from msplab.platform.scenarios import BACKENDS, SCENARIOS, STROKE_AXES, ScenarioError, ScenarioResult, run_scenario
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,7 +47,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--saturation", choices=("linear", "modified"), default="linear",
         help="SLMC saturation: (6.4) or the modified one of fig. 8.10 (default linear)",
     )
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="loop",
+        help="loop: in-process loop (default); twin: the hardware loop over the in-process nodes; "
+        "can: the hardware loop over a virtual CAN bus to the twin node",
+    )
     add_params_options(parser)
+    add_plant_params_option(parser)
     add_output_options(parser)
     parser.set_defaults(func=_scenario)
 
@@ -73,6 +81,7 @@ def _options(args: argparse.Namespace) -> dict:
 def _text(summary: dict) -> str:
     lines = [
         f"scenario {summary['scenario']} ({summary['controller']}, params {summary['params']}, "
+        f"plant {summary['plant_params']}, {summary['backend']} backend, "
         f"{summary['duration_s']:g} s; metrics from {summary['window_s'][0]:g} s)"
     ]
     for name, m in summary["axes"].items():
@@ -93,6 +102,8 @@ def _text(summary: dict) -> str:
             for s in steps
         ]
         lines.append(f"  steps {name:<5} overshoot / settling: " + ", ".join(parts))
+    if summary.get("fallbacks"):
+        lines.append(f"  fallbacks (samples): {summary['fallbacks']}")
     return "\n".join(lines)
 
 
@@ -104,7 +115,10 @@ def _scenario(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     progress = show_progress(args)
     try:
-        result = run_scenario(args.name, args.controller, params, args.duration, progress, **_options(args))
+        result = run_scenario(
+            args.name, args.controller, params, args.duration, progress,
+            plant_params=plant_params_from_args(args), backend=args.backend, **_options(args),
+        )
     except (ScenarioError, ControllerError) as err:
         raise CliError(str(err)) from None
     emit(args, result.summary, _text(result.summary))

@@ -13,6 +13,9 @@ Presets
 ``preset("thesis-literal-valve")``
     The same, but with the thesis's literal valve law (5.1)-(5.2): a round orifice of
     diameter y_v = C_v (u_valve - 5), no overlap, no null offset.
+``preset("mismatched")``
+    A plant to run controllers designed on ``thesis`` against: the thesis's actuator with
+    mass +30 %, friction x1.5 and a 6 bar supply (its design sections are the thesis's).
 
 Parameter sets round-trip through JSON (:func:`save_json`, :func:`load_json`), which is
 what identification writes. Construction validates every field and raises
@@ -430,6 +433,24 @@ _PRESETS = {
         name="thesis-literal-valve",
     ),
 }
+
+
+def _mismatched() -> Parameters:
+    """The thesis preset's plant off from its design values by the amounts the identification
+    tests use: moving mass +30 %, static, Coulomb and viscous friction x1.5, a 6 bar supply
+    (the valves' supply and the line's source). Its ``linear`` and ``control`` sections are
+    the thesis's, so a controller designed on it is designed on the thesis's numbers."""
+    base = _PRESETS["thesis"]()
+    a = base.actuator
+    actuator = dataclasses.replace(
+        a, mass_piston=1.3 * a.mass_piston, F_static=1.5 * a.F_static, F_coulomb=1.5 * a.F_coulomb,
+        beta=1.5 * a.beta, P_supply=600000.0,
+    )
+    supply = dataclasses.replace(base.supply, P_source=600000.0)
+    return dataclasses.replace(base, actuator=actuator, supply=supply, name="mismatched")
+
+
+_PRESETS["mismatched"] = _mismatched
 
 
 def preset_names() -> list[str]:

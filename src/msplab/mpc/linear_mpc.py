@@ -11,7 +11,11 @@ held over the last sample, the controller solves the QP over the controls
          -(5 - V_low) <= u_j <= 5 - V_hi                              (the friction function's
                                                                        linear range: valve 0..10 V)
          |u_j - u_{j-1}| <= du_max                                    (input rate, if finite)
-         margin <= x_j <= stroke - margin                             (the stroke margin)
+         margin - e <= x_j <= stroke - margin + e,  e >= 0            (the stroke margin,
+                                                                       softened)
+    plus  w_1 e + w_2 e^2  in the cost, with w_1 large enough to be an exact penalty: the
+    margin holds whenever it can; a state already past it (overshoot, a reference that
+    runs into it) leaves the QP feasible and is pulled back as hard as the input allows.
 
 ``rdot_j`` is the preview's central difference. The QP is built once as CasADi
 expressions in ``U`` and the parameter vector ``(z, r_1..r_N, u_prev)`` and handed to
@@ -35,9 +39,11 @@ counted in :attr:`LinearMPC.fallbacks` by reason.
 
 Reference monitoring
 --------------------
-As the SLMC's (section 6.4): once the reference has been constant for more than
-``hold_steps`` samples and ``|r_0 - y| < hold_band``, the valve is closed (stick-slip
-would otherwise make a limit cycle about a fixed set point).
+As the SLMC's (section 6.4), with the preview: once the reference has been constant for
+more than ``hold_steps`` samples, the whole preview equals it, and ``|r_0 - y| <
+hold_band``, the valve is closed (stick-slip would otherwise make a limit cycle about a
+fixed set point). A step coming into the preview releases the hold, so the move starts
+before the step.
 """
 
 from __future__ import annotations
@@ -85,6 +91,10 @@ class MPCSettings:
     """Largest change of the control per sample, V (inf: no rate constraint)."""
     stroke_margin: float = STROKE_MARGIN
     """Clearance the predicted position keeps from each end stop, m."""
+    slack_linear: float = 1.0e7
+    """Linear penalty on the stroke-margin slack, 1/m (exact-penalty weight)."""
+    slack_quadratic: float = 1.0e9
+    """Quadratic penalty on the stroke-margin slack, 1/m^2."""
     solver: str = "daqp"
     """``casadi.qpsol`` plugin (:data:`SOLVERS`)."""
     max_iter: int = 100
@@ -109,7 +119,7 @@ class MPCSettings:
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 2 <= self.horizon <= 200):
             raise ControllerError(f"MPCSettings.horizon = {self.horizon!r}: must be an integer in [2, 200]")
-        for name in ("q_position", "q_velocity", "r_rate", "r_input", "hold_band"):
+        for name in ("q_position", "q_velocity", "r_rate", "r_input", "hold_band", "slack_linear", "slack_quadratic"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ControllerError(f"MPCSettings.{name} = {value!r}: must be finite and >= 0")
@@ -186,6 +196,7 @@ def build_problem(
     N = settings.horizon
     Phi, Gamma = augmented_matrices(model, dt)
     U = ca.SX.sym("U", N)
+    eps = ca.SX.sym("eps")  # stroke-margin slack, m
     z0 = ca.SX.sym("z", 4)
     r = ca.SX.sym("r", N)  # r_1 .. r_N
     u_prev = ca.SX.sym("u_prev")
@@ -209,18 +220,20 @@ def build_problem(
             ahead, span = (ref[k + 1], 2 * dt) if k < N else (ref[k], dt)
             cost += settings.q_velocity * (z[1] - (ahead - ref[k - 1]) / span) ** 2
         stroke_rows.append(z[0])
+    cost += settings.slack_linear * eps + settings.slack_quadratic * eps**2
     rows, lbg, ubg = [], [], []
     if math.isfinite(settings.rate_limit):
         rows += rate_rows
         lbg += [-settings.rate_limit] * N
         ubg += [settings.rate_limit] * N
-    rows += stroke_rows
-    lbg += [settings.stroke_margin] * N
-    ubg += [stroke - settings.stroke_margin] * N
-    qp = {"x": U, "p": p, "f": cost, "g": ca.vertcat(*rows)}
+    lo, hi = settings.stroke_margin, stroke - settings.stroke_margin
+    rows += [x + eps for x in stroke_rows] + [x - eps for x in stroke_rows]
+    lbg += [lo] * N + [-math.inf] * N
+    ubg += [math.inf] * N + [hi] * N
+    qp = {"x": ca.vertcat(U, eps), "p": p, "f": cost, "g": ca.vertcat(*rows)}
     solver = ca.qpsol("mpc_qp", settings.solver, qp, _solver_options(settings))
-    lbx = np.full(N, -(5.0 - V_low))
-    ubx = np.full(N, 5.0 - V_hi)
+    lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
+    ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
     return MPCProblem(solver, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
 
 
@@ -320,8 +333,8 @@ class LinearMPC:
         if self.fallback is not None:
             self.fallback.reset()
         N = self.settings.horizon
-        self._U = np.zeros(N)
-        self._lam_x = np.zeros(N)
+        self._U = np.zeros(N + 1)
+        self._lam_x = np.zeros(N + 1)
         self._lam_g = np.zeros(self.problem.lbg.size)
         self._u_prev = 0.0
         self._r_prev = math.nan
@@ -355,12 +368,13 @@ class LinearMPC:
 
         Returns
         -------
-        (U, success, seconds) : ndarray of shape (N,), bool, float
+        (U, success, seconds) : ndarray of shape (N + 1,), bool, float
+            The controls and, last, the stroke-margin slack (m).
         """
         N = self.settings.horizon
         p = np.concatenate([z, r[1 : N + 1], [u_prev]])
-        x0 = np.concatenate([self._U[1:], self._U[-1:]])
-        lam_x0 = np.concatenate([self._lam_x[1:], [0.0]])
+        x0 = np.concatenate([self._U[1:N], self._U[N - 1 : N], [0.0]])
+        lam_x0 = np.concatenate([self._lam_x[1:N], [0.0, 0.0]])
         start = time.perf_counter()
         sol = self.problem.solver(
             x0=x0, p=p, lbx=self.problem.lbx, ubx=self.problem.ubx, lbg=self.problem.lbg, ubg=self.problem.ubg,
@@ -408,7 +422,7 @@ class LinearMPC:
             fallback_u = min(max(float(self.fallback.u), self._u_lo), self._u_hi)
         z = self.observer.step(y, self._u_prev)
         self.estimate = z
-        if abs(ref[0] - self._r_prev) <= 1e-9:
+        if abs(ref[0] - self._r_prev) <= 1e-9 and np.ptp(ref) <= 1e-9:
             self._same += 1
         else:
             self._same = 1
@@ -430,7 +444,7 @@ class LinearMPC:
         return float(valve_expr(u, self.control.V_hi, self.control.V_low))
 
     def step_function(self) -> ca.Function:
-        """``mpc_step(z[4], r[N+1], u_prev, U0[N], lam_x0[N], lam_g0[m]) -> (u_valve, u, U[N], lam_x[N], lam_g[m])``.
+        """``mpc_step(z[4], r[N+1], u_prev, U0[N+1], lam_x0[N+1], lam_g0[m]) -> (u_valve, u, U[N+1], lam_x[N+1], lam_g[m])``.
 
         The QP solve and friction function of one sample (no observer, no fallback) as a
         CasADi Function for code generation, warm-start in and out as :meth:`solve` uses it.
@@ -439,7 +453,7 @@ class LinearMPC:
         N = P.horizon
         m = P.lbg.size
         z, r, u_prev = ca.MX.sym("z", 4), ca.MX.sym("r", N + 1), ca.MX.sym("u_prev")
-        U0, lx, lg = ca.MX.sym("U0", N), ca.MX.sym("lam_x0", N), ca.MX.sym("lam_g0", m)
+        U0, lx, lg = ca.MX.sym("U0", N + 1), ca.MX.sym("lam_x0", N + 1), ca.MX.sym("lam_g0", m)
         sol = P.solver(
             x0=U0, p=ca.vertcat(z, r[1:], u_prev), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg, lam_x0=lx, lam_g0=lg
         )

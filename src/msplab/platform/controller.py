@@ -51,6 +51,7 @@ class Controller(Protocol):
 
 BUILTIN_CONTROLLERS: dict[str, str] = {
     "slmc": "msplab.platform.slmc:SLMC.from_params",
+    "slmc-lag": "msplab.platform.slmc:SLMC.lag_matched",
     "mpc": "msplab.mpc.linear_mpc:LinearMPC.from_params",
 }
 """Controller name -> ``"module:attribute"`` of its builder ``builder(params, **options)``."""

@@ -7,6 +7,8 @@ Single actuator (chapter 6; positions from the retracted end, mid-stroke 0.6 m):
 ``sine-W``         0.6 + 0.3 sin(W t) m, W = 0.5, 1.2, 2.0 rad/s, 30 s (figs. 6.6-6.9)
 ``sine-ramp-W``    amplitude rising linearly from 0 to 0.4 m over 60 s (figs. 6.11-6.13)
 ``mass-10kg``      ``sine-1.2`` with a 10 kg load mass (``mass_load = 10``, fig. 6.14)
+``stroke-limit``   0.6 + 0.6 sin(1.2 t) m, 20 s: the reference reaches both end stops, so a
+                   controller that keeps the stroke margin must leave it (not the thesis's)
 ``ship-heave``     mid-stroke + ship heave, 120 s (fig. 6.15)
 =================  ====================================================================
 
@@ -220,6 +222,8 @@ def _catalogue() -> dict[str, Scenario]:
     out += [
         Scenario("mass-10kg", "sine-1.2 with a 10 kg load mass (fig. 6.14)", "single", 30.0, _sine(1.2),
                  mass_load=10.0),
+        Scenario("stroke-limit", "0.6 m sine at 1.2 rad/s about mid-stroke: runs into the stroke margin at both ends",
+                 "single", 20.0, _sine(1.2, amplitude=0.6)),
         Scenario("ship-heave", "synthetic rough-sea ship heave (fig. 8.3 processing) about mid-stroke (fig. 6.15)", "single", 120.0, _ship_heave),
         Scenario("platform-steps", "heave 0.1 m, pitch 5 deg, roll 5 deg steps (figs. 7.9-7.11)", "platform",
                  19.0, _platform_steps, skip=0.0, steps=True),
@@ -319,6 +323,12 @@ def _fallbacks(ctrl: Any) -> dict[str, int]:
     return total
 
 
+def _margin_violation(y: np.ndarray, stroke: float) -> float:
+    """How far (mm) the measured strokes ``y`` went past the stroke margin band, 0 if never."""
+    lo, hi = kinematics.STROKE_MARGIN, stroke - kinematics.STROKE_MARGIN
+    return 1e3 * max(0.0, float(lo - np.min(y)), float(np.max(y) - hi))
+
+
 def _hardware_loop(backend: str, ctrl: Any, plant_params: Parameters, ref: np.ndarray, x0, single: bool, progress: bool) -> LoopResult:
     """Run ``ctrl`` through the hardware loop on the twin (``backend`` "twin" or "can")."""
     from msplab.hardware import loop as hardware_loop
@@ -390,7 +400,8 @@ def run_scenario(
         ``rms_mm``, ``rms_aligned_mm``, ``delay_s``, ``peak_mm``, ``peak_aligned_mm``, or
         ``*_deg`` for pitch and roll), ``valves`` (per valve reversals per second, chatter
         time and fractions), ``fallbacks`` (samples whose command came from a controller's
-        fallback, by reason), for platform runs ``lockdowns``, and for step scenarios
+        fallback, by reason), ``margin_violation_mm`` (how far the measured strokes went past
+        :data:`~msplab.models.kinematics.STROKE_MARGIN`), for platform runs ``lockdowns``, and for step scenarios
         ``steps`` (overshoot, settling).
     """
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -448,6 +459,7 @@ def run_scenario(
         "axes": {name: axis_summary(name, y, r, start) for name, (y, r) in axes.items()},
         "valves": {name: _valve_summary(u, start) for name, u in valves.items()},
         "fallbacks": _fallbacks(ctrl),
+        "margin_violation_mm": _margin_violation(loop.y[start:], params.actuator.stroke),
         **extra,
     }
     if sc.steps:

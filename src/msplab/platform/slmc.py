@@ -240,6 +240,42 @@ class SLMC:
         )
         return cls(replace(base, **overrides))
 
+    @classmethod
+    def lag_matched(
+        cls, params: Parameters | str | None = None, cylinder: int | None = None, **overrides: Any
+    ) -> "SLMC":
+        """The SLMC with phi chosen so that every cylinder has the single actuator's lag.
+
+        The SLMC's low-frequency lag is about ``phi / (V c1 K_v) + c2 / c1`` (its linear
+        loop with the friction function's unit slope). Table 7.1's unequal phi give the three
+        cylinders lags of about 205, 260 and 170 ms, which tilt the platform under heave.
+        Here the target lag is that of ``params.control`` (chapter 6, phi = 250) and each
+        cylinder's phi is ``V c1 K_v (lag - c2 / c1)``, with its own K_v where its control
+        section carries one (an identified set), else the linear model's. Table 7.1's
+        offsets stay per cylinder.
+
+        Parameters
+        ----------
+        params, cylinder, **overrides
+            As :meth:`from_params` (``phi`` may not be overridden).
+        """
+        if "phi" in overrides:
+            raise ControllerError("SLMC.lag_matched chooses phi itself; do not pass phi")
+        params = resolve(params)
+        model = linear_model(params.linear)
+        c1, c2 = model.wn**2, 2.0 * model.zeta * model.wn
+        single = params.control
+        lag = single.phi / (single.V * c1 * getattr(single, "Kv", model.Kv)) + c2 / c1
+        control = single if cylinder is None else (
+            params.cylinders[cylinder] if isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders) else None
+        )
+        if control is None:
+            raise ControllerError(
+                f"SLMC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
+            )
+        phi = control.V * c1 * getattr(control, "Kv", model.Kv) * (lag - c2 / c1)
+        return cls.from_params(params, cylinder=cylinder, phi=phi, **overrides)
+
     def configure(self, **changes: Any) -> None:
         """Change settings (e.g. ``phi``, ``V_hi`` from the bus) without resetting the filters.
 
