@@ -87,7 +87,7 @@ def test_platform_steps_settle_within_a_second():
 def test_scenario_catalogue_and_errors():
     assert scenario_names() == [
         "step", "sine-0.5", "sine-1.2", "sine-2.0", "sine-ramp-0.5", "sine-ramp-1.2", "sine-ramp-2.0",
-        "mass-10kg", "ship-heave", "platform-steps", "platform-sine-1.2", "platform-ship",
+        "mass-10kg", "stroke-limit", "ship-heave", "platform-steps", "platform-sine-1.2", "platform-ship",
     ]
     t = np.arange(3000) * 0.01
     r = get_scenario("sine-1.2").reference(t, preset("thesis"))
