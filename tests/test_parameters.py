@@ -94,5 +94,5 @@ def test_json_errors_name_file_and_field(tmp_path):
     path.write_text(json.dumps({"actuator": {"massa": 3}}))
     with pytest.raises(ParameterError, match=r"unknown fields \['massa'\]"):
         load_json(path)
-    with pytest.raises(ParameterError, match="allowed: thesis"):
+    with pytest.raises(ParameterError, match="allowed: mismatched, thesis, thesis-literal-valve"):
         preset("nope")
