@@ -83,7 +83,7 @@ class MPCSettings:
     """Weight on the position error, 1/m^2."""
     q_velocity: float = 1.0e3
     """Weight on the velocity error, s^2/m^2."""
-    r_rate: float = 1.0
+    r_rate: float = 1000.0
     """Weight on the control's change per sample, 1/V^2."""
     r_input: float = 0.0
     """Weight on the control itself, 1/V^2."""
@@ -360,7 +360,7 @@ class LinearMPC:
         arr = arr[: self.preview]
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
-            raise ControllerError(f"MPC.step at t = {t!r} s: reference r[{bad[0]}] = {arr[bad[0]]!r} m is not finite")
+            raise ControllerError(f"MPC.step at t = {t!r} s: reference r[{bad[0]}] = {float(arr[bad[0]])!r} m is not finite")
         return arr
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:

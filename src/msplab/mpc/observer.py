@@ -178,7 +178,7 @@ class EKF:
         if P0 is None:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
-        self._hx = lambda x: np.asarray(model.h(x[:, 0]), float).reshape(1)
+        self._hx = lambda x: np.asarray(model.h(x[:, 0]), float).reshape(1, 1)
         self._Hj = lambda x: np.asarray(model.H(x[:, 0]), float).reshape(1, -1)
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
@@ -214,10 +214,10 @@ class EKF:
         if not self._started:
             self._started = True
             self._filter.x[0, 0] = y
-            self._filter.update(np.array([y]), self._Hj, self._hx)
+            self._filter.update(np.array([[y]]), self._Hj, self._hx)
             return self.z
         self._filter.predict(u=u_prev)
-        self._filter.update(np.array([y]), self._Hj, self._hx)
+        self._filter.update(np.array([[y]]), self._Hj, self._hx)
         return self.z
 
     def step_function(self) -> ca.Function:

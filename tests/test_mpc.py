@@ -1,0 +1,196 @@
+"""The EKF observer and the linear MPC (issue 9): equations, constraints, fallbacks, errors.
+
+Comparisons with the SLMC on the nonlinear twin are in ``tests/test_compare.py``.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from msplab import twin
+from msplab.models.linear import linear_model
+from msplab.models.parameters import preset
+from msplab.mpc.linear_mpc import LinearMPC
+from msplab.mpc.observer import QUANTISATION_VARIANCE, EKF, ObserverTuning, linear_observer_model
+from msplab.platform.controller import ControllerError, make_controller
+from msplab.platform.loop import run
+from msplab.platform.metrics import best_delay, rms
+
+T = np.arange(1500) * 0.01
+SINE = 0.6 + 0.3 * np.sin(1.2 * T)
+
+
+def test_quantisation_variance_is_q_squared_over_twelve():
+    # 15 pi / 128 mm = 0.36816 mm; a uniform rounding error has variance q^2 / 12 = 1.1295e-8 m^2
+    assert QUANTISATION_VARIANCE == pytest.approx(0.36816e-3**2 / 12, rel=1e-4)
+    assert ObserverTuning(noise_std=1e-4).R == pytest.approx(1.1295e-8 + 1e-8, rel=1e-4)
+
+
+def test_observer_model_is_the_zoh_linear_model_with_an_input_offset():
+    """One sample of the augmented model with offset d equals the ZOH model driven by u + d."""
+    model = linear_model(preset("thesis").linear)
+    Ad, Bd, _ = model.discrete()
+    m = linear_observer_model(model)
+    z = np.array([0.6, 0.1, -0.5, 0.2])
+    np.testing.assert_allclose(np.asarray(m.f(z, 0.3)).ravel()[:3], Ad @ z[:3] + Bd[:, 0] * (0.3 + 0.2), rtol=1e-13)
+    assert float(m.f(z, 0.3)[3]) == 0.2  # the offset is a random walk: its prediction is itself
+    # Q = G diag(sigma_u^2, sigma_d^2) G^T: the offset's own variance is sigma_d^2
+    assert m.Q[3, 3] == pytest.approx(ObserverTuning().sigma_d ** 2)
+    assert m.Q[2, 2] == pytest.approx((Bd[2, 0] * ObserverTuning().sigma_u) ** 2)
+
+
+def test_ekf_step_function_equals_filterpy():
+    """The CasADi predict+update (for generated C) against filterpy's EKF along a run."""
+    ekf = EKF(linear_observer_model(linear_model(preset("thesis").linear)))
+    step = ekf.step_function()
+    rng = np.random.default_rng(3)
+    ekf.step(0.6, 0.0)
+    for k in range(200):
+        z, P = ekf.z, ekf.P
+        u, y = rng.uniform(-1, 1), 0.6 + 0.01 * math.sin(0.1 * k) + rng.normal(0, 1e-4)
+        z_cg, P_cg = step(z, P, u, y)
+        ekf.step(y, u)
+        np.testing.assert_allclose(np.asarray(z_cg).ravel(), ekf.z, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(P_cg), ekf.P, rtol=1e-9, atol=1e-16)
+
+
+def test_ekf_recovers_an_input_offset_on_the_linear_model():
+    """A plant that is the design model with a constant 0.2 V input offset: the offset state
+    converges to 0.2 V (it is observable through the velocity it causes)."""
+    model = linear_model(preset("thesis").linear)
+    Ad, Bd, _ = model.discrete()
+    ekf = EKF(linear_observer_model(model))
+    s = np.array([0.6, 0.0, 0.0])
+    for k in range(400):
+        y = round(s[0] / twin.ENCODER_STEP) * twin.ENCODER_STEP
+        ekf.step(y, 0.1 * math.sin(2 * k * 0.01))
+        s = Ad @ s + Bd[:, 0] * (0.1 * math.sin(2 * k * 0.01) + 0.2)
+    assert ekf.z[3] == pytest.approx(0.2, abs=0.01)
+
+
+def test_mpc_tracks_without_lag_on_its_own_linear_model():
+    """On the design model itself (ZOH, quantised encoder), with the preview, the MPC's error
+    is at the encoder's scale and its delay under one sample: what the preview buys. The
+    SLMC on the same plant lags by phi/(V c1 K_v) + c2/c1 = 185 ms (test_slmc)."""
+    params = preset("thesis")
+    model = linear_model(params.linear)
+    Ad, Bd, _ = model.discrete()
+    ctrl = make_controller("mpc", params, reference_monitoring=False, deadline=math.inf)
+    r = np.concatenate([SINE, np.repeat(SINE[-1:], ctrl.preview)])
+    s, y = np.array([SINE[0], 0.0, 0.0]), np.empty(T.size)
+    for k in range(T.size):
+        y[k] = round(s[0] / twin.ENCODER_STEP) * twin.ENCODER_STEP
+        uv = ctrl.step(T[k], y[k], r[k : k + ctrl.preview])
+        s = Ad @ s + Bd[:, 0] * ctrl.u
+        assert uv == pytest.approx(5.0 + ctrl.u + (ctrl.control.V_hi if ctrl.u > 0 else -ctrl.control.V_low if ctrl.u < 0 else 0))
+    assert rms(y[300:] - SINE[300:]) < 2 * twin.ENCODER_STEP
+    assert best_delay(y, SINE, max_delay=0.3, start=300).delay < 0.01
+
+
+def _rate_limited_run(rate_limit):
+    ctrl = make_controller("mpc", "thesis", rate_limit=rate_limit, deadline=math.inf)
+    ref = 0.6 + 0.3 * np.sin(2.0 * T[:800])
+    result = run(ctrl, twin.single("thesis"), ref, x0=0.6)
+    return ctrl, result
+
+
+def test_rate_limit_binds_and_holds():
+    """sine-2.0 needs about 0.02 V per sample of control change; a 0.01 V limit must hold on
+    every sample and change the commands (an unconstrained law clipped to the valve range
+    would not respect it)."""
+    limited, a = _rate_limited_run(0.01)
+    free, b = _rate_limited_run(math.inf)
+    assert limited.fallbacks == {} and free.fallbacks == {}
+    from msplab.models.friction_function import to_control
+
+    cyl = limited.control
+    moving = (a.u_valve[:, 0] != 5.0)
+    u = to_control(np.where(moving, a.u_valve[:, 0], 5.0), cyl.V_hi, cyl.V_low)
+    du = np.abs(np.diff(u))[moving[1:] & moving[:-1]]
+    assert du.max() <= 0.01 + 1e-9
+    u_free = to_control(np.where(b.u_valve[:, 0] != 5.0, b.u_valve[:, 0], 5.0), cyl.V_hi, cyl.V_low)
+    assert np.abs(np.diff(u_free)).max() > 0.02  # without it the same scenario moves faster
+    assert np.max(np.abs(a.u_valve - b.u_valve)) > 0.05
+
+
+def test_deadline_falls_back_to_the_slmc_sample_for_sample():
+    """A budget no solve can meet: every sample's command is the SLMC's, counted."""
+    ctrl = make_controller("mpc", "thesis", deadline=1e-12)
+    slmc = make_controller("slmc", "thesis")
+    a = run(ctrl, twin.single("thesis"), SINE[:400], x0=0.6)
+    b = run(slmc, twin.single("thesis"), SINE[:400], x0=0.6)
+    np.testing.assert_array_equal(a.u_valve, b.u_valve)
+    held = int(np.sum(a.u_valve[:, 0] == 5.0))
+    assert ctrl.fallbacks["deadline"] == ctrl.solves and ctrl.solves >= 400 - held - 1
+
+
+def test_closed_fallback_and_failed_solves():
+    """fallback='closed' gives 5 V when the QP solver fails (one allowed iteration cannot
+    solve a QP whose active set changes)."""
+    ctrl = make_controller("mpc", "thesis", fallback="closed", max_iter=1, deadline=math.inf)
+    res = run(ctrl, twin.single("thesis"), SINE[:200], x0=0.6)
+    assert ctrl.fallbacks["solver"] > 0
+    assert np.sum(res.u_valve[:, 0] == 5.0) >= ctrl.fallbacks["solver"]
+
+
+def test_bad_input_names_what_and_where():
+    ctrl = make_controller("mpc")
+    r = np.full(ctrl.preview, 0.6)
+    with pytest.raises(ControllerError, match=r"t = 0.5 s: measured position y = nan"):
+        ctrl.step(0.5, math.nan, r)
+    with pytest.raises(ControllerError, match=r"preview has 3 samples, needs 26"):
+        ctrl.step(0.5, 0.6, r[:3])
+    bad = r.copy()
+    bad[7] = math.inf
+    with pytest.raises(ControllerError, match=r"reference r\[7\] = inf"):
+        ctrl.step(0.5, 0.6, bad)
+    with pytest.raises(ControllerError, match=r"unknown MPC options \['gain'\]"):
+        make_controller("mpc", gain=2)
+    with pytest.raises(ControllerError, match="MPCSettings.solver = 'ipopt': allowed daqp"):
+        make_controller("mpc", solver="ipopt")
+    with pytest.raises(ControllerError, match="MPC cylinder = 3"):
+        make_controller("mpc", cylinder=3)
+    # the failed calls left the controller as it was: its first step still initialises the EKF
+    assert ctrl.solves == 0
+
+
+def test_platform_lockdown_with_mpc_cylinders():
+    """4.1's lock-down does not depend on the cylinder controller: with three MPCs, beyond
+    30 degrees every valve is 5 V, and tracking resumes inside."""
+    from msplab.models import kinematics
+    from msplab.platform.platform_controller import PlatformController
+
+    pc = PlatformController.from_params("thesis", "mpc")
+    H = kinematics.mid_heave(preset("thesis").geometry)
+    ref = np.tile([H + 0.05, 0.0, 0.0], (pc.preview, 1))
+
+    inside = _strokes(H, 0.0, math.radians(29.0))
+    outside = _strokes(H, 0.0, math.radians(31.0))
+    assert not np.allclose(pc.step(0.0, inside, ref), 5.0)
+    for k in range(5):
+        np.testing.assert_array_equal(pc.step(0.01 * (k + 1), outside, ref), np.full(3, 5.0))
+        assert pc.locked
+    assert not np.allclose(pc.step(0.06, inside, ref), 5.0) and pc.lockdowns == 1
+
+
+def _strokes(heave, pitch, roll):
+    """Strokes without the inverse's workspace checks (to reach beyond the lock-down)."""
+    from msplab.models import kinematics
+
+    return np.array([float(v) for v in kinematics.inverse_function()(heave, pitch, roll)[:3]])
+
+
+def test_lqr_limit_of_the_unconstrained_mpc():
+    """Without active constraints the MPC is a linear law u = -K z + sum F_j r_j + G u_prev.
+    Its QP solution at two states must then differ by exactly K (z_a - z_b): superposition,
+    checked at states far from every bound."""
+    ctrl = make_controller("mpc", deadline=math.inf)
+    r = np.full(ctrl.preview, 0.6)
+    z0 = np.array([0.6, 0.0, 0.0, 0.0])
+    dz = np.array([1e-3, 0.01, 0.05, 0.01])
+    U0, ok0, _ = ctrl.solve(z0, r, 0.0)
+    Ua, oka, _ = ctrl.solve(z0 + dz, r, 0.0)
+    Ub, okb, _ = ctrl.solve(z0 + 2 * dz, r, 0.0)
+    assert ok0 and oka and okb
+    np.testing.assert_allclose(Ub - Ua, Ua - U0, atol=1e-9)
