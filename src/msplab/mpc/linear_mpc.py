@@ -99,7 +99,7 @@ class MPCSettings:
     """``casadi.qpsol`` plugin (:data:`SOLVERS`)."""
     max_iter: int = 100
     """Iteration limit of the QP solver."""
-    deadline: float = 5.0e-3
+    deadline: float = math.inf
     """Solve-time budget, s; a slower solve is discarded for the fallback (inf: none)."""
     fallback: str = "slmc"
     """``"slmc"`` or ``"closed"`` (:data:`FALLBACKS`)."""
