@@ -56,6 +56,33 @@ def plant_params_from_args(args: argparse.Namespace) -> Parameters | None:
     return None if text is None else params_from_text(text, "--plant-params")
 
 
+def add_controller_set_option(parser: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable): a controller option, e.g. ``horizon=30`` or ``phi=150``."""
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="controller_set",
+        help="controller option (repeatable; VALUE as JSON: 30, 0.005, true, \"daqp\", or a bare word), "
+        "e.g. --set horizon=30 --set deadline=0.005",
+    )
+
+
+def controller_set_from_args(args: argparse.Namespace, dotted: bool = False) -> dict[str, Any]:
+    """The ``--set`` options as a dict of keyword arguments for ``make_controller``
+    (``dotted``: keys are ``CONTROLLER.KEY``)."""
+    options: dict[str, Any] = {}
+    for item in getattr(args, "controller_set", []):
+        key, sep, text = item.partition("=")
+        if not sep or not all(part.isidentifier() for part in (key.split(".", 1) if dotted else [key])):
+            raise CliError(f"--set {item!r}: expected KEY=VALUE with KEY a controller option name")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CliError(f"--set {item!r}: VALUE must be finite")
+        options[key] = value
+    return options
+
+
 def add_output_options(parser: argparse.ArgumentParser, plot: bool = True) -> None:
     """``--json`` and, where a picture helps, ``--plot FILE``."""
     parser.add_argument("--json", action="store_true", help="print one JSON object")

@@ -9,6 +9,7 @@ import numpy as np
 
 from msplab.commands.common import (
     CliError,
+    controller_set_from_args,
     add_output_options,
     add_params_options,
     add_plant_params_option,
@@ -44,6 +45,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--duration", type=finite_positive, metavar="S", help="run length, s (default: the scenario's)")
     add_params_options(parser)
     add_plant_params_option(parser)
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="controller_set",
+        help="option of one controller, as CONTROLLER.KEY=VALUE (repeatable; VALUE as JSON), e.g. --set mpc.horizon=30",
+    )
     add_output_options(parser)
     parser.set_defaults(func=_compare)
 
@@ -86,11 +91,18 @@ def _compare(args: argparse.Namespace) -> int:
     names = _names(args.controllers)
     params = params_from_args(args)
     plant = plant_params_from_args(args)
+    options: dict[str, dict] = {name: {} for name in names}
+    for key, value in controller_set_from_args(args, dotted=True).items():
+        owner, _, option = key.partition(".")
+        if owner not in options or not option:
+            raise CliError(f"--set {key}=...: expected CONTROLLER.KEY with CONTROLLER one of {', '.join(names)}")
+        options[owner][option] = value
     runs: dict[str, ScenarioResult] = {}
     for name in names:
         try:
             runs[name] = run_scenario(
-                args.scenario, name, params, args.duration, show_progress(args), plant_params=plant, backend=args.backend
+                args.scenario, name, params, args.duration, show_progress(args), plant_params=plant,
+                backend=args.backend, **options[name],
             )
         except (ScenarioError, ControllerError) as err:
             raise CliError(f"compare, controller {name}: {err}") from None

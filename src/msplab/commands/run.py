@@ -18,8 +18,10 @@ import numpy as np
 
 from msplab.commands.common import (
     CliError,
+    add_controller_set_option,
     add_output_options,
     add_params_options,
+    controller_set_from_args,
     emit,
     finite_positive,
     params_from_args,
@@ -34,6 +36,7 @@ from msplab.hardware.logs import platform_log, write_platform_log
 from msplab.hardware.loop import CylinderControllers, run
 from msplab.hardware.node import CLOCKS, TwinNode
 from msplab.platform import controller_names, make_controller
+from msplab.platform.controller import ControllerError
 from msplab.models import kinematics
 from msplab.platform.scenarios import MAX_DELAY, axis_summary
 from msplab.platform.ship_io import read_reference
@@ -58,6 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--skip", type=float, default=3.0, help="s at the start left out of the metrics (default 3)")
     parser.add_argument("--log", metavar="FILE", help="decoded platform log (.csv or .npz)")
     parser.add_argument("--can-log", metavar="FILE", help="CAN log (.asc or .blf; default --log with .asc)")
+    add_controller_set_option(parser)
     add_params_options(parser)
     add_output_options(parser)
     parser.set_defaults(func=_run)
@@ -84,7 +88,13 @@ def _run(args: argparse.Namespace) -> int:
     else:
         if args.buffer:
             raise CliError("--buffer is for --controller onboard (the reference buffer is the nodes')")
-        controller = CylinderControllers([make_controller(args.controller, params, cylinder=i) for i in range(3)])
+        options = controller_set_from_args(args)
+        try:
+            controller = CylinderControllers(
+                [make_controller(args.controller, params, cylinder=i, **options) for i in range(3)]
+            )
+        except ControllerError as err:
+            raise CliError(str(err)) from None
     can_log = None
     if args.backend == "can":
         can_log = args.can_log or (str(Path(args.log).with_suffix(".asc")) if args.log else None)

@@ -9,6 +9,8 @@ import numpy as np
 
 from msplab.commands.common import (
     CliError,
+    controller_set_from_args,
+    add_controller_set_option,
     add_output_options,
     add_params_options,
     add_plant_params_option,
@@ -54,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_params_options(parser)
     add_plant_params_option(parser)
+    add_controller_set_option(parser)
     add_output_options(parser)
     parser.set_defaults(func=_scenario)
 
@@ -68,7 +71,7 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _options(args: argparse.Namespace) -> dict:
-    options = {}
+    options = controller_set_from_args(args)
     if args.no_friction_function:
         options["friction_function"] = False
     if args.no_reference_monitoring:
