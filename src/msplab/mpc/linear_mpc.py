@@ -24,8 +24,10 @@ of the plugins this CasADi ships on this QP and one whose generated C compiles (
 the ``daqp`` headers and ``libdaqpstat.a`` that ship inside the ``casadi`` package);
 ``qrqp`` generates fully self-contained C but is about five times slower; ``qpoases``,
 ``proxqp`` and ``highs`` do not generate C (``benchmarks/bench_qpsol.py`` measures them).
-Every solve gets the previous solution shifted one sample as its initial guess (used by
-the plugins that take one). The first control
+Solves start cold: along the closed-loop runs measured (sine-1.2, 15 s) a warm start from
+the previous solution shifted by one sample changed no command (qrqp and qpOASES need two
+iterations either way, daqp starts from its own guess) and cost CPU time for the extra
+arguments. The first control
 goes through the friction function of fig. 5.10 to the valve.
 
 Fallback
@@ -328,14 +330,10 @@ class LinearMPC:
         return cls(linear_model(params.linear), settings, control, params.actuator.stroke, fallback)
 
     def reset(self) -> None:
-        """Forget the estimate, the warm start, the counters and the reference monitor."""
+        """Forget the estimate, the counters and the reference monitor."""
         self.observer.reset()
         if self.fallback is not None:
             self.fallback.reset()
-        N = self.settings.horizon
-        self._U = np.zeros(N + 1)
-        self._lam_x = np.zeros(N + 1)
-        self._lam_g = np.zeros(self.problem.lbg.size)
         self._u_prev = 0.0
         self._r_prev = math.nan
         self._same = 0
@@ -372,21 +370,13 @@ class LinearMPC:
             The controls and, last, the stroke-margin slack (m).
         """
         N = self.settings.horizon
+        P = self.problem
         p = np.concatenate([z, r[1 : N + 1], [u_prev]])
-        x0 = np.concatenate([self._U[1:N], self._U[N - 1 : N], [0.0]])
-        lam_x0 = np.concatenate([self._lam_x[1:N], [0.0, 0.0]])
         start = time.perf_counter()
-        sol = self.problem.solver(
-            x0=x0, p=p, lbx=self.problem.lbx, ubx=self.problem.ubx, lbg=self.problem.lbg, ubg=self.problem.ubg,
-            lam_x0=lam_x0, lam_g0=self._lam_g,
-        )
+        sol = P.solver(p=p, lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
         seconds = time.perf_counter() - start
         U = np.asarray(sol["x"], float).reshape(-1)
-        success = bool(self.problem.solver.stats()["success"]) and bool(np.all(np.isfinite(U)))
-        if success:
-            self._U = U
-            self._lam_x = np.asarray(sol["lam_x"], float).reshape(-1)
-            self._lam_g = np.asarray(sol["lam_g"], float).reshape(-1)
+        success = bool(P.solver.stats()["success"]) and bool(np.all(np.isfinite(U)))
         return U, success, seconds
 
     def step(self, t: float, y: Any, r: Any) -> float:

@@ -106,6 +106,9 @@ class ObserverModel:
         ``h(z[n]) -> y``: the measured position, m.
     H : casadi.Function
         ``H(z[n]) -> dhdz[1, n]``.
+    fF, hH : casadi.Function
+        ``fF(z, u) -> (z_next, dfdz)`` and ``hH(z) -> (y, dhdz)``: each pair in one call
+        (what the filter runs per sample).
     Q : ndarray, shape (n, n)
         Process noise covariance per sample.
     R : float
@@ -118,6 +121,8 @@ class ObserverModel:
     H: ca.Function
     Q: np.ndarray
     R: float
+    fF: ca.Function
+    hH: ca.Function
 
     @property
     def n(self) -> int:
@@ -138,7 +143,9 @@ def linear_observer_model(model: LinearModel, tuning: ObserverTuning = ObserverT
     G[:3, 0:1] = Gamma[:3]
     G[3, 1] = 1.0
     Q = G @ np.diag([tuning.sigma_u**2, tuning.sigma_d**2]) @ G.T
-    return ObserverModel(f, F, h, H, Q, tuning.R)
+    fF = ca.Function("observer_fF", [z, u], [z_next, ca.jacobian(z_next, z)], ["z", "u"], ["z_next", "dfdz"])
+    hH = ca.Function("observer_hH", [z], [z[0], ca.jacobian(z[0], z)], ["z"], ["y", "dhdz"])
+    return ObserverModel(f, F, h, H, Q, tuning.R, fF, hH)
 
 
 class _CasadiEKF(ExtendedKalmanFilter):
@@ -149,9 +156,9 @@ class _CasadiEKF(ExtendedKalmanFilter):
         self._model = model
 
     def predict_x(self, u=0.0) -> None:
-        x = self.x[:, 0]
-        self.F = np.asarray(self._model.F(x, u), float)
-        self.x = np.asarray(self._model.f(x, u), float).reshape(-1, 1)
+        x_next, F = self._model.fF(self.x[:, 0], u)
+        self.F = F.full()
+        self.x = x_next.full()
 
 
 class EKF:
@@ -178,8 +185,7 @@ class EKF:
         if P0 is None:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
-        self._hx = lambda x: np.asarray(model.h(x[:, 0]), float).reshape(1, 1)
-        self._Hj = lambda x: np.asarray(model.H(x[:, 0]), float).reshape(1, -1)
+        self._hx_cached = np.zeros((1, 1))
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
         self._filter.R = np.array([[model.R]])
@@ -192,6 +198,16 @@ class EKF:
         if y0 is not None:
             self._filter.x[0, 0] = y0
         self._filter.P = self.P0.copy()
+
+    def _Hj(self, x: np.ndarray) -> np.ndarray:
+        """filterpy's HJacobian: evaluates h and H in one call, keeps h for :meth:`_hx`."""
+        y, H = self.model.hH(x[:, 0])
+        self._hx_cached = y.full()
+        return H.full()
+
+    def _hx(self, x: np.ndarray) -> np.ndarray:
+        """filterpy's Hx, called right after :meth:`_Hj` at the same state."""
+        return self._hx_cached
 
     @property
     def z(self) -> np.ndarray:
