@@ -83,7 +83,7 @@ class MPCSettings:
     """Prediction horizon N, samples (10 ms each)."""
     q_position: float = 1.0e6
     """Weight on the position error, 1/m^2."""
-    q_velocity: float = 1.0e3
+    q_velocity: float = 1.0e4
     """Weight on the velocity error, s^2/m^2."""
     r_rate: float = 1000.0
     """Weight on the control's change per sample, 1/V^2."""
