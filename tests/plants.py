@@ -87,7 +87,7 @@ class ForeignSpec:
 
 SMALL = ForeignSpec(
     name="small LuGre rig, 5 bar", supply=5.0e5, mass=12.0, load=118.0, friction="lugre",
-    F_static=32.0, F_coulomb=16.0, viscous=120.0, v_stribeck=0.015, C_max=5.2e-8,
+    F_static=32.0, F_coulomb=16.0, viscous=400.0, v_stribeck=0.015, C_max=5.2e-8,
     overlap_ext=0.45, overlap_ret=0.62, null=0.06, edge=0.12, exponent=1.3, stroke=1.0,
 )
 """Light piston, LuGre friction, 5 bar absolute supply, narrow asymmetric dead band."""

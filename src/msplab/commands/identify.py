@@ -8,15 +8,20 @@ from pathlib import Path
 
 import numpy as np
 
-from msplab.commands.common import CliError, add_output_options, add_params_options, emit, params_from_args, pyplot
-from msplab.identification import linearfit, load, nonlinear, openloop, realdata
+from msplab.commands.common import (
+    CliError, add_output_options, add_params_options, emit, finite_positive, params_from_args, pyplot,
+)
+from msplab.identification import linearfit, load, nonlinear, openloop, pipeline, realdata, steps
 from msplab.hardware.logs import read_can_log
 from msplab.identification.logs import read_log
 
 CAN_LOG_SUFFIXES = (".asc", ".blf")
 """CAN logs that ``msplab run`` writes; decoded through the DBC into the log format."""
 
-METHODS = ("step", "ramp", "linear", "nonlinear", "load")
+METHODS = ("auto", "step", "ramp", "linear", "nonlinear", "load")
+
+NOT_IDENTIFIED = 3
+"""Exit code of a fit that cannot be trusted (``"identified": false`` and its reasons in --json)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,13 +33,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "LOG is a CSV/NPZ log (msplab.identification.logs), a CAN log (.asc, .blf) that msplab "
             "run wrote (decoded through the DBC), or for --method load also an EMPS "
             ".mat file (fit on it; DATA_EMPS_PULSES.mat beside it validates by closed-loop "
-            "simulation) or a Zillen friction file (all files of that seal in its folder)."
+            "simulation) or a Zillen friction file (all files of that seal in its folder). "
+            "--method auto runs the thesis's sequence on what the log supports (ramps -> offsets, "
+            "steps -> K_v, linear model, nonlinear model). Exit code 3: the fit is not identified "
+            "(validation under 50 %, solver stopped at a limit, or an estimate on its bound)."
         ),
     )
     parser.add_argument("log", metavar="LOG")
     parser.add_argument("--method", choices=METHODS, required=True)
     parser.add_argument("--cylinder", type=int, default=1, help="cylinder of a three-cylinder log, 1-3 (default 1)")
     parser.add_argument("--save-params", metavar="FILE", help="write the fitted parameter set as JSON")
+    parser.add_argument(
+        "--budget", type=finite_positive, default=120.0,
+        help="wall-time budget of the nonlinear fit, s (default 120; past it the fit stops, not identified)",
+    )
     add_params_options(parser)
     add_output_options(parser)
     parser.set_defaults(func=_identify)
@@ -53,15 +65,23 @@ def _identify(args: argparse.Namespace) -> int:
     if not 1 <= args.cylinder <= log.n:
         raise CliError(f"--cylinder {args.cylinder}: the log has {log.n} cylinder(s)")
     log = log.cylinder(args.cylinder - 1)
+    if args.method == "auto":
+        result = pipeline.identify(log, params, cylinder=args.cylinder - 1, nonlinear_budget=args.budget)
+        if args.save_params:
+            from msplab.models.parameters import save_json
+
+            save_json(result.params, args.save_params)
+        emit(args, {"log": str(path), "cylinder": args.cylinder, **result.to_dict()}, result.summary())
+        return 0 if result.identified else NOT_IDENTIFIED
     if args.method == "step":
-        report = openloop.fit_step(log, params.control.V_hi, params.control.V_low, params.actuator.stroke)
+        report = steps.fit_steps(log, stroke=params.actuator.stroke)
     elif args.method == "ramp":
         report = openloop.fit_ramps(log)
         report.params = openloop.with_offsets(params, report.estimates.get("V_hi"), report.estimates.get("V_low"))
     elif args.method == "linear":
         report = linearfit.fit_linear(log, params)
     elif args.method == "nonlinear":
-        report = nonlinear.fit_nonlinear(log, params)
+        report = nonlinear.fit_nonlinear(log, params, budget=args.budget)
     else:
         report = load.fit_load_log(log, params.actuator)
     if args.save_params:
@@ -74,7 +94,7 @@ def _identify(args: argparse.Namespace) -> int:
     emit(args, out, report.summary())
     if args.plot:
         _plot_log(args.plot, log, report)
-    return 0
+    return 0 if report.identified else NOT_IDENTIFIED
 
 
 def _emps(args: argparse.Namespace, path: Path) -> int:

@@ -185,7 +185,32 @@ def ramps(rate: float = 0.05, amplitude: float = 0.8, stroke: float = 1.2) -> Ex
     return Experiment(f"ramps +-{amplitude:g} V at {rate:g} V/s", u, 0.15 * stroke)
 
 
-DESIGNS = ("step", "ramp-up", "ramp-down", "ramps", "random", "random-u", "prbs", "chirp")
+def steps(
+    n: int = 28,
+    hold: tuple[float, float] = (0.4, 1.0),
+    rest: float = 0.5,
+    opening: tuple[float, float] = (0.8, 2.0),
+    seed: int | None = None,
+    stroke: float = 1.2,
+) -> Experiment:
+    """``n`` valve steps out and back: 5 V +- an opening uniform in ``opening`` (V), alternating in sign.
+
+    Each step is held a random time in ``hold`` (s), with ``rest`` (s) at 5 V between steps; the
+    openings are raw valve voltages (no friction function: the offsets are what is unknown), so
+    some small ones may stay inside the dead band. Starts at mid-stroke with the ``mirror``
+    guard. Read by :func:`msplab.identification.steps.fit_steps`.
+    """
+    if not 0 < opening[0] <= opening[1] <= 5:
+        raise ValueError(f"opening = {opening!r} V: need 0 < low <= high <= 5 V")
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k in range(int(n)):
+        length = _samples(rng.uniform(*hold))
+        parts += [np.full(length, 5.0 + (1 - 2 * (k % 2)) * rng.uniform(*opening)), np.full(_samples(rest), 5.0)]
+    return Experiment(f"{n} steps of {opening[0]:g}-{opening[1]:g} V", np.concatenate(parts), stroke / 2, guard="mirror")
+
+
+DESIGNS = ("step", "steps", "ramp-up", "ramp-down", "ramps", "random", "random-u", "prbs", "chirp")
 """Names :func:`design` accepts (the ``msplab experiment`` names)."""
 
 
@@ -200,6 +225,7 @@ def design(
     """An excitation design by name with default settings.
 
     ``step`` is u = 0.5 V through the friction function (``V_hi``, ``V_low``, V) for 5 s;
+    ``steps`` is :func:`steps` (28 steps, about 35 s; the duration is ignored);
     ``ramp-up``/``ramp-down`` are 0.05 V/s ramps for 30 s, ``ramps`` is :func:`ramps` (33 s, the
     duration is ignored); ``random`` (:func:`random_valve`), ``random-u``
     (:func:`random_control` with ``V_hi``, ``V_low``), ``prbs`` and ``chirp``
@@ -207,6 +233,8 @@ def design(
     """
     if name == "step":
         return step(0.5, duration or 5.0, V_hi, V_low, stroke)
+    if name == "steps":
+        return steps(seed=seed, stroke=stroke)
     if name in ("ramp-up", "ramp-down"):
         return ramp(0.05, name.split("-")[1], duration or 30.0, stroke)
     if name == "ramps":

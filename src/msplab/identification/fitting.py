@@ -36,6 +36,12 @@ from msplab.models.parameters import Parameters
 
 POORLY_IDENTIFIED = 0.5
 """Relative standard error above which a parameter is reported as not identified by the data."""
+MIN_VALIDATION = 50.0
+"""Held-out validation fit (percent) below which a fit is reported as not identified."""
+AT_BOUND = 1e-3
+"""An estimate closer to a bound than this fraction of the bound interval sits on the bound."""
+LIMIT_STATUSES = ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
+"""IPOPT return statuses of a solver stopped by a limit, not by convergence."""
 
 
 def fit_percent(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -86,6 +92,12 @@ class FitReport:
         The parameter set with the estimates written in.
     extra : dict
         Method-specific details (fitted trajectories are not kept here).
+    bounds : dict of str to (float, float)
+        Bounds the solver kept each estimate in (same units as the estimate).
+    status : str
+        Solver return status ('' for closed-form estimates).
+    problems : list of str
+        Reasons found by the fit itself why it cannot be trusted (see :attr:`reasons`).
     """
 
     method: str
@@ -99,6 +111,32 @@ class FitReport:
     warnings: list[str] = field(default_factory=list)
     params: Parameters | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    status: str = ""
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def reasons(self) -> list[str]:
+        """Why the fit is not identified: held-out validation under :data:`MIN_VALIDATION` %, a
+        solver stopped by a limit, an estimate on its bound, or the fit's own ``problems``."""
+        out = list(self.problems)
+        if self.fit_percent_validation is not None and not self.fit_percent_validation >= MIN_VALIDATION:
+            out.append(f"held-out validation fit {self.fit_percent_validation:.1f} % is below {MIN_VALIDATION:g} %")
+        if self.status in LIMIT_STATUSES or self.status == OVER_BUDGET:
+            out.append(f"the solver stopped at a limit ({self.status}) after {self.iterations} iterations")
+        for name, (lo, hi) in self.bounds.items():
+            value = self.estimates.get(name)
+            if value is None or not np.isfinite(value):
+                continue
+            tol = AT_BOUND * (hi - lo)
+            if value <= lo + tol or value >= hi - tol:
+                out.append(f"{name} = {value:.4g} sits on its bound [{lo:g}, {hi:g}]")
+        return out
+
+    @property
+    def identified(self) -> bool:
+        """True when :attr:`reasons` is empty."""
+        return not self.reasons
 
     def to_dict(self) -> dict[str, Any]:
         """Flat JSON form: each estimate with its ``_std`` twin, then the fit figures."""
@@ -112,6 +150,11 @@ class FitReport:
         out["iterations"] = self.iterations
         out["solve_time_s"] = self.solve_time
         out["warnings"] = list(self.warnings)
+        out["identified"] = self.identified
+        out["reasons"] = self.reasons
+        out["bounds"] = {k: [float(lo), float(hi)] for k, (lo, hi) in self.bounds.items()}
+        if self.status:
+            out["solver_status"] = self.status
         out.update(self.extra)
         return out
 
@@ -120,12 +163,16 @@ class FitReport:
         lines = [f"{self.method} fit ({self.iterations} iterations, {self.solve_time:.2f} s)"]
         for name, value in self.estimates.items():
             std = self.std.get(name, float("nan"))
-            lines.append(f"  {name:>12} = {value:.6g}  +- {std:.2g}")
+            bound = f"   bounds [{self.bounds[name][0]:g}, {self.bounds[name][1]:g}]" if name in self.bounds else ""
+            lines.append(f"  {name:>12} = {value:.6g}  +- {std:.2g}{bound}")
         if self.fit_percent is not None:
             lines.append(f"  fit {self.fit_percent:.1f} %")
         if self.fit_percent_validation is not None:
             lines.append(f"  validation fit {self.fit_percent_validation:.1f} %")
         lines += [f"  warning: {w}" for w in self.warnings]
+        reasons = self.reasons
+        if reasons:
+            lines.append(f"  NOT IDENTIFIED ({self.method}): " + "; ".join(reasons))
         return "\n".join(lines)
 
 
@@ -178,6 +225,18 @@ STALL_VIOLATION = 1e-3
 """Largest model-constraint violation (scaled states: mm, mm/s, mbar) a stalled stop allows."""
 STALLED = "Stalled_Objective_Converged"
 """Status of a fit stopped by :class:`_Stall`."""
+OVER_BUDGET = "Time_Budget_Exceeded"
+"""Status of a fit stopped by its time budget (:class:`_Stall`)."""
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", STALLED)
+"""Solver statuses of a converged fit."""
+
+
+def solver_problems(status: str, iterations: int) -> list[str]:
+    """The reason a solver status gives for distrust: none when converged or stopped at a limit
+    (:attr:`FitReport.reasons` names limits itself), else the status."""
+    if status in CONVERGED or status in LIMIT_STATUSES or status == OVER_BUDGET:
+        return []
+    return [f"the solver failed ({status}) after {iterations} iterations"]
 
 
 class _Stall(ca.Callback):
@@ -191,9 +250,10 @@ class _Stall(ca.Callback):
     the constraints hold to :data:`STALL_VIOLATION`.
     """
 
-    def __init__(self, nx: int, ng: int):
+    def __init__(self, nx: int, ng: int, budget: float = float("inf")):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.objective, self.stalled = nx, ng, [], False
+        self.budget, self.start, self.over_budget = budget, time.perf_counter(), False
         self.construct("stall", {})
 
     def get_n_in(self):
@@ -220,16 +280,19 @@ class _Stall(ca.Callback):
         if len(h) > STALL_WINDOW and violation < STALL_VIOLATION:
             recent = h[-STALL_WINDOW:]
             self.stalled = max(recent) - min(recent) < STALL_CHI2
-        return [1 if self.stalled else 0]
+        self.over_budget = time.perf_counter() - self.start > self.budget
+        return [1 if self.stalled or self.over_budget else 0]
 
 
-def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float):
+def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = float("inf")):
     """IPOPT on ``min 1/2 ||R(w)||^2 s.t. g(w) = 0``, bounds on w, with the Gauss-Newton Hessian.
 
     The Lagrangian Hessian is replaced by ``lam_f J_R^T J_R`` (constrained Gauss-Newton, as in
     Bock's multiple shooting): positive semidefinite, so IPOPT needs no inertia corrections,
     and for the small residuals of a good fit it converges nearly as fast as Newton. A fit
-    whose objective stalls stops early with status :data:`STALLED` (:class:`_Stall`).
+    whose objective stalls stops early with status :data:`STALLED` (:class:`_Stall`); one
+    that runs past ``budget`` (s of wall time) stops with the iterate it has and status
+    :data:`OVER_BUDGET`.
     """
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
     J = ca.jacobian(R, w)
@@ -241,14 +304,15 @@ def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float):
         "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
         "ipopt.tol": tol, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "hess_lag": hess,
     }
-    stall = _Stall(w.shape[0], g.shape[0])
+    stall = _Stall(w.shape[0], g.shape[0], budget)
     options["iteration_callback"] = stall
     solver = ca.nlpsol("fit", "ipopt", {"x": w, "f": 0.5 * ca.sumsqr(R), "g": g}, options)
     start = time.perf_counter()
+    stall.start = start
     sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
     elapsed = time.perf_counter() - start
     stats = solver.stats()
-    status = STALLED if stall.stalled else stats.get("return_status", "")
+    status = STALLED if stall.stalled else OVER_BUDGET if stall.over_budget else stats.get("return_status", "")
     return np.asarray(sol["x"], float).ravel(), int(stats.get("iter_count", 0)), elapsed, status
 
 
@@ -318,6 +382,7 @@ def shooting_fit(
     tol: float = 1e-8,
     covariance: bool = True,
     fixed: np.ndarray | None = None,
+    budget: float = float("inf"),
 ) -> Solution:
     """Output-error fit by multiple shooting (see the module docstring).
 
@@ -345,6 +410,8 @@ def shooting_fit(
         Compute the Gauss-Newton covariance (else ``cov`` is all NaN).
     fixed : ndarray of bool, shape (n,), or None
         Parameters held at ``theta0`` (not estimated; their covariance entries are NaN).
+    budget : float
+        Wall-time budget of the solver, s (status :data:`OVER_BUDGET` when it runs out).
     """
     nz, K = z_guess.shape[0], u.shape[1]
     theta0 = np.asarray(theta0, float)
@@ -368,7 +435,7 @@ def shooting_fit(
     w0 = np.concatenate([theta0[free], z_guess.ravel(order="F")])
     lbw = np.concatenate([lb_t, np.tile(z_bounds[0], K + 1)])
     ubw = np.concatenate([ub_t, np.tile(z_bounds[1], K + 1)])
-    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol)
+    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol, budget)
     theta = theta0.copy()
     z, theta[free] = wsol[n:].reshape(nz, K + 1, order="F"), wsol[:n]
     node0 = np.arange(n + nz)

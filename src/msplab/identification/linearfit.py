@@ -33,13 +33,13 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from msplab.identification.fitting import (
-    STALLED,
     FitReport,
     fit_percent,
     identifiability_warnings,
     residual_stats,
     shooting_fit,
     simulate_steps,
+    solver_problems,
 )
 from msplab.identification.logs import Log, excitation_warnings
 from msplab.models import smooth
@@ -168,8 +168,6 @@ def fit_linear(
         z_val = simulate_steps(step, sol.z[:, -1], u[None, n_fit - 1 : N - 1], sol.theta)
         validation = fit_percent(y[n_fit:], z_val[0, 1:])
     warnings += identifiability_warnings(NAMES, theta, std)
-    if sol.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", STALLED):
-        warnings.append(f"IPOPT stopped with {sol.status} after {sol.iterations} iterations")
 
     k = M * wn**2
     volume_total = 4.0 * lin.kappa * lin.P_supply * lin.area**2 / k
@@ -191,4 +189,7 @@ def fit_linear(
         warnings=warnings,
         params=fitted,
         extra={"samples_fit": n_fit, "samples_validation": N - n_fit},
+        bounds={name: (float(lo), float(hi)) for name, lo, hi in zip(NAMES, lb * _THETA_SCALE, ub * _THETA_SCALE)},
+        status=sol.status,
+        problems=solver_problems(sol.status, sol.iterations),
     )

@@ -35,12 +35,12 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from msplab.identification.fitting import (
-    STALLED,
     FitReport,
     fit_percent,
     identifiability_warnings,
     residual_stats,
     shooting_fit,
+    solver_problems,
 )
 from msplab.identification.logs import Log, excitation_warnings
 from msplab.models.actuator import equilibrium_pressures
@@ -83,6 +83,7 @@ def fit_nonlinear(
     validation_fraction: float = 1.0 / 3.0,
     pressure_sigma: float = 2000.0,
     max_iter: int = 300,
+    budget: float = 120.0,
 ) -> FitReport:
     """Fit C_v, F_static, F_coulomb, beta, mass and the initial pressures to a one-cylinder log.
 
@@ -100,6 +101,9 @@ def fit_nonlinear(
         Pressure-sensor standard deviation used as weight, Pa.
     max_iter : int
         IPOPT iteration limit.
+    budget : float
+        Wall-time budget of the solver, s: past it the fit stops with the iterate it has,
+        reported as not identified (status ``Time_Budget_Exceeded``).
 
     Returns
     -------
@@ -146,7 +150,7 @@ def fit_nonlinear(
     z_bounds = (np.array([-0.05, -5.0, p_lo, p_lo]), np.array([act.stroke + 0.05, 5.0, p_hi, p_hi]))
     sol = shooting_fit(
         step, inputs(0, n_fit - 1), Y, outputs, sigma, theta0, (lb, ub), z_guess, z_bounds,
-        max_iter=max_iter,
+        max_iter=max_iter, budget=budget,
     )
     nominal = np.array([act.Cv, act.F_static, act.F_coulomb, act.beta, act.mass])
     theta = sol.theta * nominal
@@ -164,8 +168,6 @@ def fit_nonlinear(
     report_names = list(FREE) + ["pA0", "pB0"]
     keep = [names.index(n) for n in report_names]
     warnings += identifiability_warnings(report_names, values[keep], std[keep])
-    if sol.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", STALLED):
-        warnings.append(f"IPOPT stopped with {sol.status} after {sol.iterations} iterations")
     Cv, F_static, F_coulomb, beta, mass = map(float, theta)
     fitted = None
     if F_coulomb <= F_static and mass > act.mass_load:
@@ -192,5 +194,8 @@ def fit_nonlinear(
         solve_time=sol.solve_time,
         warnings=warnings,
         params=fitted,
-        extra={"solver_status": sol.status, "substeps": int(substeps), "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit},
+        bounds={n: (float(lo * v), float(hi * v)) for n, lo, hi, v in zip(FREE, lb, ub, nominal)},
+        status=sol.status,
+        problems=solver_problems(sol.status, sol.iterations),
+        extra={"substeps": int(substeps), "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit},
     )

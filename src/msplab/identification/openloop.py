@@ -1,7 +1,8 @@
-"""The thesis's open-loop identifications: K_v from a step (5.25), valve offsets from a ramp.
+"""The thesis's open-loop identifications: steady velocity of a step (5.25), valve offsets from ramps.
 
-Both read measured positions (quantised encoder) at 100 Hz. :func:`fit_step` and
-:func:`fit_ramps` wrap them for logs and return a
+Both read measured positions (quantised encoder) at 100 Hz. :func:`fit_ramps` reads the
+offsets of every ramp in a log (K_v from step logs is :mod:`msplab.identification.steps`) and
+returns a
 :class:`~msplab.identification.fitting.FitReport`; :func:`kv_curve` measures K_v as a function
 of the control input on a plant (the thesis's complaint that K_v is not constant, 5.2.3).
 """
@@ -14,17 +15,12 @@ from typing import Sequence
 import numpy as np
 
 from msplab.identification.experiments import run, step
-from msplab.identification.fitting import FitReport, fit_percent, residual_stats
+from msplab.identification.fitting import FitReport
 from msplab.identification.logs import Log, LogError
+from msplab.identification.steps import OFFSET_VELOCITY
 from msplab.models.parameters import Parameters
 from msplab.twin import SAMPLE_TIME
 
-OFFSET_VELOCITY = 0.025
-"""Mean velocity that defines a valve offset (section 5.2.2: about 2.5 cm/s), m/s."""
-
-
-STEP_NO_VALIDATION = "a step has no held-out data: validate K_v with a second step log"
-"""The step fit's note in place of a validation fit."""
 
 
 def steady_velocity(t: np.ndarray, y: np.ndarray, stroke: float = 1.2) -> float:
@@ -95,52 +91,6 @@ def ramp_offset(
     return float(abs(np.asarray(u_valve, float)[crossed[0]] - 5.0))
 
 
-def fit_step(log: Log, V_hi: float, V_low: float, stroke: float = 1.2) -> FitReport:
-    """K_v of (5.25) from a logged step: steady velocity over the step's control input.
-
-    The steady line is fitted to every sample inside the middle half of the stroke (its fit
-    percent and residuals are reported); holding some out would leave the line fitted to the
-    end of the acceleration transient (K_v 2 % high on the thesis twin), so a step is
-    validated by a second step, not by itself. The control input is ``u = u_valve - 5 - V_hi`` (extending) or ``u_valve - 5 + V_low``
-    (retracting), i.e. the friction function's inverse with the offsets (V) the step was made
-    with; the step is the log's most common valve voltage other than 5 V.
-
-    Parameters
-    ----------
-    log : Log
-        One cylinder.
-    V_hi, V_low : float
-        Friction-function offsets the step used, V.
-    stroke : float
-        Stroke, m.
-    """
-    u_valve, y = log.u_valve[:, 0], log.x[:, 0]
-    open_ = np.abs(u_valve - 5.0) > 1e-6
-    if not open_.any():
-        raise LogError(f"{log.source}: the valve never leaves 5 V: not a step log")
-    values, counts = np.unique(np.round(u_valve[open_], 6), return_counts=True)
-    level = float(values[np.argmax(counts)])
-    u = level - 5.0 - V_hi if level > 5.0 else level - 5.0 + V_low
-    if (level > 5.0 and u <= 0) or (level < 5.0 and u >= 0):
-        raise LogError(
-            f"{log.source}: step to {level:.3f} V lies inside the friction-function offsets "
-            f"(V_hi = {V_hi} V, V_low = {V_low} V): K_v = velocity / u is undefined"
-        )
-    at_level = np.abs(u_valve - level) < 1e-6
-    t_in, y_in = _steady_window(log.t[at_level], y[at_level], stroke)
-    coef, velocity_std, resid = _line(t_in, y_in)
-    velocity = float(coef[0])
-    return FitReport(
-        method="step",
-        estimates={"Kv": velocity / u},
-        std={"Kv": abs(velocity_std / u)},
-        fit_percent=fit_percent(y_in, y_in - resid),
-        residuals=residual_stats(resid),
-        warnings=[STEP_NO_VALIDATION],
-        extra={"u": u, "u_valve": level, "steady_velocity": velocity, "samples_fit": len(t_in)},
-    )
-
-
 def _ramp_segments(u_valve: np.ndarray) -> list[tuple[str, slice]]:
     """Monotone ramps away from 5 V in a valve sequence: ('up'|'down', sample slice)."""
     out = []
@@ -154,35 +104,54 @@ def _ramp_segments(u_valve: np.ndarray) -> list[tuple[str, slice]]:
 
 
 def fit_ramps(log: Log, threshold: float = OFFSET_VELOCITY, window: float = 0.5) -> FitReport:
-    """Valve offsets V_hi (up ramp) and V_low (down ramp) by the thesis's 2.5 cm/s rule (5.2.2).
+    """Valve offsets V_hi (up ramps) and V_low (down ramps) by the thesis's 2.5 cm/s rule (5.2.2).
 
-    Every ramp segment of the log (valve moving monotonically away from 5 V) gives one offset;
-    the standard error is the mean-velocity scatter about a straight line through the crossing
-    (the last 2 s before it) divided by that line's slope in m/(V s).
+    Every ramp segment of the log (valve moving monotonically away from 5 V) gives one offset,
+    reported in ``extra["ramps"]``; the estimate per direction is the mean over its ramps.
+    Uncertainty: the stick-slip cycles make the mean velocity scatter about a straight line
+    through the crossing (the samples from 0.1 V below the crossing to 0.02 V above it); that
+    scatter divided by the line's slope (m/(V s)) is one ramp's standard error in volts. With
+    several ramps in a direction the standard error is the larger of the ramps' spread over
+    sqrt(n) and the mean single-ramp error over sqrt(n).
     """
     u_valve, y = log.u_valve[:, 0], log.x[:, 0]
-    estimates, std, warnings = {}, {}, []
+    per_ramp, warnings = [], []
     for direction, sl in _ramp_segments(u_valve):
         name = "V_hi" if direction == "up" else "V_low"
+        t0 = float(log.t[sl.start])
         try:
             offset = ramp_offset(u_valve[sl], y[sl], direction, threshold, window)
         except ValueError as err:
-            warnings.append(f"{name} not identified from the {direction} ramp: {err}")
+            warnings.append(f"{name} not identified from the {direction} ramp at t = {t0:.1f} s: {err}")
             continue
         sign = 1.0 if direction == "up" else -1.0
         v = sign * mean_velocity(y[sl], window)
         du = np.abs(u_valve[sl] - 5.0)
-        near = np.isfinite(v) & (du > offset - 2.0 * 0.05) & (du <= offset + 0.02)
+        near = np.isfinite(v) & (du > offset - 0.1) & (du <= offset + 0.02)
+        std = float("nan")
         if near.sum() > 5 and np.ptp(du[near]) > 0:
             slope, icpt = np.polyfit(du[near], v[near], 1)
             scatter = np.std(v[near] - (slope * du[near] + icpt))
-            std[name] = float(scatter / slope) if slope > 0 else float("inf")
-        else:
-            std[name] = float("nan")
-        estimates[name] = offset
-    if not estimates:
-        raise LogError(f"{log.source}: no valve ramp away from 5 V found (need u_valve rising above or falling below 5 V)")
-    return FitReport(method="ramp", estimates=estimates, std=std, warnings=warnings)
+            std = float(scatter / slope) if slope > 0 else float("inf")
+        rate = float(np.median(np.abs(np.diff(u_valve[sl])))) / float(np.median(np.diff(log.t)))
+        per_ramp.append({"name": name, "t0_s": t0, "rate_V_per_s": rate, "offset_V": offset, "offset_std_V": std})
+    if not per_ramp:
+        raise LogError(
+            f"{log.source}: no valve ramp away from 5 V gave an offset (need u_valve rising above or falling "
+            "below 5 V slowly enough to pass 2.5 cm/s)" + ("; " + "; ".join(warnings) if warnings else "")
+        )
+    estimates, stds = {}, {}
+    for name in ("V_hi", "V_low"):
+        rows = [r for r in per_ramp if r["name"] == name]
+        if not rows:
+            continue
+        values = np.array([r["offset_V"] for r in rows])
+        single = np.array([r["offset_std_V"] for r in rows])
+        n = len(rows)
+        estimates[name] = float(values.mean())
+        spread = float(values.std(ddof=1)) if n > 1 else 0.0
+        stds[name] = float(max(spread, float(np.nanmean(single)) if np.isfinite(single).any() else np.nan) / np.sqrt(n))
+    return FitReport(method="ramp", estimates=estimates, std=stds, warnings=warnings, extra={"ramps": per_ramp})
 
 
 def with_offsets(params: Parameters, V_hi: float | None = None, V_low: float | None = None) -> Parameters:
@@ -216,5 +185,5 @@ def kv_curve(plant, u_values: Sequence[float], V_hi: float, V_low: float, durati
     kv = []
     for u in u_values:
         log = run(step(u, duration, V_hi, V_low, stroke), plant, stroke=stroke)
-        kv.append(fit_step(log, V_hi, V_low, stroke).estimates["Kv"])
+        kv.append(steady_velocity(log.t, log.x[:, 0], stroke) / u)
     return np.asarray(u_values, float), np.asarray(kv)

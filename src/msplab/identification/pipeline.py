@@ -1,0 +1,192 @@
+"""The thesis's identification sequence (5.2) on one log: what the log supports, in order.
+
+1. **offsets** from the ramps in the log (:func:`msplab.identification.openloop.fit_ramps`);
+2. **K_v** from its steps (:func:`msplab.identification.steps.fit_steps`), with the ramp
+   offsets when stage 1 ran, else with offsets read off the steps;
+3. **linear** model (:func:`msplab.identification.linearfit.fit_linear`) started from the
+   offsets and K_v of stages 1-2; w_n and zeta, which no earlier stage measures, start from
+   each of :data:`LINEAR_STARTS` and the start with the best fit to the fitting data (not the
+   held-out part) is kept;
+4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) started from
+   the linear one: C_v scaled from the prior by the fitted K_v (the step velocity is
+   proportional to the valve's flow area), the prior's offsets replaced. It runs under a wall-time budget.
+
+What a log supports: a ramp log (valve moving away from 5 V in small monotone increments)
+gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 (and,
+being a response to a known input, stage 3); any other log (a random input) gives stages
+3 and 4. A stage's report is "not identified" for the reasons of
+:attr:`msplab.identification.fitting.FitReport.reasons`; the pipeline is identified when
+every stage that ran is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msplab.identification import linearfit, nonlinear, openloop, steps
+from msplab.identification.fitting import FitReport
+from msplab.identification.logs import Log, LogError
+from msplab.models.parameters import Parameters
+
+LINEAR_STARTS = ((10.0, 0.7), (25.0, 0.4), (50.0, 0.3))
+"""Start values (w_n rad/s, zeta) of the linear stage."""
+GENERIC_START = {"Kv": 0.5, "V_hi": 0.5, "V_low": 0.5}
+"""Start of the linear stage on a log with neither ramps nor steps (m/(V s), V)."""
+RAMP_STEP = 0.01
+"""Largest valve change per sample of a ramp, V."""
+
+
+@dataclass
+class PipelineResult:
+    """The stages that ran, in order, and the parameter set they make.
+
+    Attributes
+    ----------
+    stages : list of FitReport
+        ``ramp``, ``step``, ``linear``, ``nonlinear`` reports, those the log supported.
+    skipped : dict of str to str
+        Stages not run and why.
+    params : Parameters
+        The prior with every identified estimate written in (offsets into ``control``,
+        ``linear`` and the log's cylinder in ``cylinders``; K_v, w_n, zeta into ``linear``).
+    """
+
+    stages: list[FitReport]
+    skipped: dict[str, str] = field(default_factory=dict)
+    params: Parameters | None = None
+
+    @property
+    def identified(self) -> bool:
+        """Every stage that ran is identified (and at least one ran)."""
+        return bool(self.stages) and all(r.identified for r in self.stages)
+
+    def to_dict(self) -> dict:
+        """JSON form: each stage's report, the skipped stages, and the overall verdict."""
+        return {
+            "method": "auto",
+            "identified": self.identified,
+            "reasons": [f"{r.method}: {x}" for r in self.stages for x in r.reasons],
+            "stages": [r.to_dict() for r in self.stages],
+            "skipped": dict(self.skipped),
+        }
+
+    def summary(self) -> str:
+        """Each stage's summary, the skipped stages, and a final verdict line."""
+        lines = []
+        for r in self.stages:
+            lines.append(r.summary())
+        for name, why in self.skipped.items():
+            lines.append(f"{name}: skipped ({why})")
+        lines.append("identified" if self.identified else "NOT IDENTIFIED: " + "; ".join(self.to_dict()["reasons"]))
+        return "\n".join(lines)
+
+
+def is_ramp_log(log: Log) -> bool:
+    """True when most samples away from 5 V change the valve by a small monotone increment."""
+    u = log.u_valve[:, 0]
+    du = np.diff(u)
+    away = np.abs(u[1:] - 5.0) > 1e-6
+    if away.sum() < 100:
+        return False
+    ramping = (np.abs(du) > 0) & (np.abs(du) <= RAMP_STEP)
+    return bool(ramping[away].mean() > 0.8)
+
+
+def _with_linear(params: Parameters, Kv: float, V_hi: float | None, V_low: float | None, cylinder: int) -> Parameters:
+    """``params`` with K_v in ``linear`` and the offsets in ``linear``, ``control`` and ``cylinders[cylinder]``."""
+    out = openloop.with_offsets(params, V_hi, V_low)
+    out = dataclasses.replace(out, linear=dataclasses.replace(out.linear, Kv=float(Kv)))
+    changes = {k: v for k, v in (("V_hi", V_hi), ("V_low", V_low)) if v is not None}
+    table = list(out.cylinders)
+    table[cylinder] = dataclasses.replace(table[cylinder], **changes)
+    return dataclasses.replace(out, cylinders=tuple(table))
+
+
+def _linear_start(params: Parameters, wn: float, zeta: float) -> Parameters:
+    """``params`` whose linear model (5.20)-(5.22) has natural frequency ``wn`` and damping ``zeta``."""
+    lin = params.linear
+    k = lin.mass * wn**2
+    volume_total = 4.0 * lin.kappa * lin.P_supply * lin.area**2 / k
+    return dataclasses.replace(
+        params, linear=dataclasses.replace(lin, volume_total=volume_total, beta=2.0 * zeta * wn * lin.mass)
+    )
+
+
+def identify(
+    log: Log,
+    params: Parameters,
+    stroke: float | None = None,
+    cylinder: int = 0,
+    nonlinear_budget: float = 120.0,
+    run_nonlinear: bool = True,
+) -> PipelineResult:
+    """Run the stages ``log`` supports (module docstring) and collect the parameter set.
+
+    Parameters
+    ----------
+    log : Log
+        One cylinder.
+    params : Parameters
+        Prior: only its fixed physical values (areas, mass, volumes) and fields no stage
+        identifies are kept; start values come from earlier stages (and :data:`LINEAR_STARTS`).
+    stroke : float or None
+        Stroke, m (default the prior's).
+    cylinder : int
+        0-based platform cylinder the log is of (where the offsets go in ``params.cylinders``).
+    nonlinear_budget : float
+        Wall-time budget of the nonlinear stage, s.
+    run_nonlinear : bool
+        Run stage 4 on logs that support it.
+    """
+    stroke = stroke or params.actuator.stroke
+    stages, skipped = [], {}
+    V_hi = V_low = Kv = None
+    out = params
+    if is_ramp_log(log):
+        ramp = openloop.fit_ramps(log)
+        stages.append(ramp)
+        V_hi, V_low = ramp.estimates.get("V_hi"), ramp.estimates.get("V_low")
+        out = _with_linear(out, out.linear.Kv, V_hi, V_low, cylinder)
+        skipped["step"] = skipped["linear"] = skipped["nonlinear"] = "a ramp log: offsets only"
+        return PipelineResult(stages, skipped, out)
+    skipped["ramp"] = "no ramps in the log"
+    try:
+        step = steps.fit_steps(log, V_hi, V_low, stroke)
+    except LogError as err:
+        skipped["step"] = str(err)
+        step = None
+    if step is not None:
+        stages.append(step)
+        Kv = step.estimates["Kv"]
+        V_hi = step.estimates.get("V_hi", V_hi)
+        V_low = step.estimates.get("V_low", V_low)
+        out = _with_linear(out, Kv, V_hi, V_low, cylinder)
+    best = None
+    for wn, zeta in LINEAR_STARTS:
+        start = _linear_start(out, wn, zeta)
+        if Kv is None:  # nothing measured yet: generic starts, not the prior's values
+            start = _with_linear(start, GENERIC_START["Kv"], GENERIC_START["V_hi"], GENERIC_START["V_low"], cylinder)
+        report = linearfit.fit_linear(log, start, stroke=stroke)
+        report.extra["start"] = {"wn": wn, "zeta": zeta, "Kv": start.linear.Kv, "V_hi": start.linear.V_hi, "V_low": start.linear.V_low}
+        if best is None or (report.fit_percent or -np.inf) > (best.fit_percent or -np.inf):
+            best = report
+    stages.append(best)
+    lin = best.estimates
+    out = _with_linear(best.params, lin["Kv"], lin["V_hi"], lin["V_low"], cylinder)
+    if step is not None:
+        skipped["nonlinear"] = "a step log: the nonlinear model is fitted to a random input"
+    elif not run_nonlinear:
+        skipped["nonlinear"] = "not asked for"
+    else:
+        act = out.actuator
+        start = dataclasses.replace(out, actuator=dataclasses.replace(act, Cv=act.Cv * lin["Kv"] / params.linear.Kv))
+        nl = nonlinear.fit_nonlinear(log, start, budget=nonlinear_budget)
+        nl.extra["budget_s"] = nonlinear_budget
+        stages.append(nl)
+        if nl.params is not None and nl.identified:
+            out = dataclasses.replace(out, actuator=nl.params.actuator)
+    out = dataclasses.replace(out, name=f"auto identification of {log.source}")
+    return PipelineResult(stages, skipped, out)
