@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from msplab import twin
-from msplab.identification import experiments, openloop
+from msplab.identification import experiments, openloop, steps
 
 
 def _steady_true_velocity(params, u_valve, seconds=8.0):
@@ -34,7 +34,8 @@ def test_kv_within_5_percent(far, far_kv):
     kv_true = far_kv
     plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=4))
     log = experiments.run(experiments.step(0.5, 5.0, control.V_hi, control.V_low), plant)
-    report = openloop.fit_step(log, control.V_hi, control.V_low)
+    report = steps.fit_steps(log, control.V_hi, control.V_low)
+    assert report.extra["steps_steady"] == 1
     assert report.estimates["Kv"] == pytest.approx(kv_true, rel=0.05)
     assert report.std["Kv"] < 0.01 * kv_true
     # Steady velocity means a straight line over the middle of the stroke (5.25): it fits.

@@ -24,7 +24,9 @@ steady velocity is 2.5 cm/s, found on a straight line through the (opening, velo
 the slowest moving steps of each direction. K_v per step is then ``v / u``; per direction the
 report gives the K_v-against-opening line (K_v(u) = a + b u, a least-squares fit of the per-step
 values) evaluated at u = 0.5 V (the thesis's step, ``Kv_ext``/``Kv_ret``), and the pooled mean
-and standard deviation of the steps; ``Kv`` is the mean of the two directions.
+and standard deviation (spread) of the steps; with fewer than three steps or 0.1 V of
+openings in a direction, ``Kv_ext``/``Kv_ret`` is their mean, with the larger of the spread
+and the steps' own standard errors over sqrt(n). ``Kv`` is the mean of the two directions.
 """
 
 from __future__ import annotations
@@ -283,8 +285,10 @@ def fit_steps(
             std[f"Kv_{d}"] = float(np.sqrt(g @ cov @ g))
             curves[d] = {"slope_per_V": float(coef[0]), "at_0V": float(coef[1]), "u_range_V": [float(u.min()), float(u.max())]}
         else:
+            se = np.array([abs(s.velocity_std / s.u) for s in used])
             estimates[f"Kv_{d}"] = float(kv.mean())
-            std[f"Kv_{d}"] = std[f"Kv_{d}_mean"]
+            spread = float(kv.std(ddof=1)) if len(kv) > 1 else 0.0
+            std[f"Kv_{d}"] = float(max(spread, np.sqrt(np.mean(se**2))) / np.sqrt(len(kv)))
             warnings.append(f"{len(used)} steady {d} step(s) over {np.ptp(u):.2f} V of opening: K_v_{d} is their mean, not a curve")
     if "Kv_ext" not in estimates and "Kv_ret" not in estimates:
         raise LogError(

@@ -1,0 +1,207 @@
+"""Identification on logs of plants msplab did not build (tests/plants.py), against answer keys.
+
+The keys are the thesis's procedures run on each plant's true states (plants.key_offsets:
+constant-valve runs bisected for a mean velocity of 2.5 cm/s; plants.key_kv: steady velocity
+of the +-0.5 V steps through the friction function with those offsets, per volt), never the
+plants' constructor values. Two plants far apart: a 12 kg LuGre rig on 5 bar and a 45 kg
+Stribeck rig on 8.5 bar, with different dead bands, valve laws and strokes.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import plants
+from msplab.cli import main
+from msplab.identification import experiments, nonlinear, openloop, pipeline, steps
+from msplab.identification.fitting import OVER_BUDGET
+from msplab.identification.logs import LogError, write_log
+from msplab.models.linear import linear_model
+from msplab.models.parameters import load_json
+from msplab.platform.controller import make_controller
+
+SPECS = {"small": plants.SMALL, "heavy": plants.HEAVY}
+
+
+@pytest.fixture(scope="module", params=sorted(SPECS))
+def rig(request):
+    """(spec, plant with encoder noise, key offsets (V_hi, V_low), key K_v (ext, ret))."""
+    spec = SPECS[request.param]
+    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
+    offsets = plants.key_offsets(plant)
+    return spec, plant, offsets, plants.key_kv(plant, *offsets)
+
+
+@pytest.fixture(scope="module")
+def step_logs():
+    """The step log of the issue (28 steps out and back, held 0.4-1 s, 0.5 s rests) per plant."""
+    return {}
+
+
+def _step_log(rig, cache):
+    spec, plant = rig[0], rig[1]
+    if spec.name not in cache:
+        design = experiments.steps(seed=3, stroke=spec.stroke)
+        cache[spec.name] = experiments.run(design, plant, stroke=spec.stroke, margin=0.1)
+    return cache[spec.name]
+
+
+def test_keys_are_far_apart():
+    # The two plants must not be near each other (nor near the thesis's 0.59/0.78 V, 0.65).
+    keys = {}
+    for name, spec in SPECS.items():
+        plant = plants.ForeignPlant(spec)
+        off = plants.key_offsets(plant)
+        keys[name] = (off, plants.key_kv(plant, *off))
+    assert keys["heavy"][1][0] / keys["small"][1][0] > 1.4
+    assert keys["heavy"][0][1] - keys["small"][0][1] > 0.1
+
+
+def test_ramp_offsets_within_50_mV(rig):
+    spec, plant, (V_hi, V_low), _ = rig
+    found = {}
+    for direction, x0 in (("up", 0.1), ("down", 0.9)):
+        design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
+        report = openloop.fit_ramps(experiments.run(design, plant, stroke=spec.stroke))
+        found.update(report.estimates)
+        # The stick-slip scatter gives each offset an uncertainty of a few tens of mV at most.
+        assert all(0 < s < 0.05 for s in report.std.values())
+    assert found["V_hi"] == pytest.approx(V_hi, abs=0.05)
+    assert found["V_low"] == pytest.approx(V_low, abs=0.05)
+
+
+def test_several_ramps_in_one_log_each_reported():
+    plant = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=2)
+    V_hi, V_low = plants.key_offsets(plant)
+    log = experiments.run(experiments.ramps(amplitude=0.9, stroke=plants.SMALL.stroke), plant, stroke=plants.SMALL.stroke)
+    report = openloop.fit_ramps(log)
+    assert [r["name"] for r in report.extra["ramps"]] == ["V_hi", "V_low"]
+    assert report.extra["ramps"][0]["rate_V_per_s"] == pytest.approx(0.05)
+    assert report.estimates["V_hi"] == pytest.approx(V_hi, abs=0.05)
+    assert report.estimates["V_low"] == pytest.approx(V_low, abs=0.05)
+
+
+def test_step_log_gives_every_step(rig, step_logs):
+    spec, _, offsets, _ = rig
+    log = _step_log(rig, step_logs)
+    report = steps.fit_steps(log, *offsets, stroke=spec.stroke)
+    table = report.extra["steps"]
+    # 28 designed steps (the end-stop guard may split one into two levels).
+    assert len(table) >= 28
+    assert {s["status"] for s in table} <= {"steady", "not steady", "not moving", "too short"}
+    skipped = [s for s in table if s["status"] in ("not steady", "too short")]
+    assert len(report.warnings) >= len(skipped)
+    for s in skipped:
+        assert any(f"t = {s['t0_s']:.2f} s" in w for w in report.warnings)
+    steady = [s for s in table if s["status"] == "steady"]
+    assert len(steady) >= 8
+    # Each steady step: a K_v of the sign-consistent control input, and a line through its window.
+    for s in steady:
+        assert s["Kv"] > 0 and np.sign(s["u"]) == np.sign(s["u_valve_V"] - 5.0)
+    assert report.fit_percent > 95.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "short steps after a history read K_v 6-9 % low: the chambers' common-mode pressure settles "
+    "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
+def test_step_log_kv_within_5_percent(rig, step_logs):
+    spec, _, offsets, (kv_ext, kv_ret) = rig
+    report = steps.fit_steps(_step_log(rig, step_logs), *offsets, stroke=spec.stroke)
+    assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
+    assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
+
+
+HEAVY_LINEAR = (
+    "the thesis's 3rd-order linear model holds 78-79 % of the held-out third on the 45 kg Stribeck rig "
+    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"
+)
+
+
+@pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=HEAVY_LINEAR))])
+def test_auto_on_step_log_linear_validates(name, step_logs, thesis):
+    plant = plants.ForeignPlant(SPECS[name], noise_std=1e-4, seed=1)
+    rig = (SPECS[name], plant)
+    spec = rig[0]
+    result = pipeline.identify(_step_log(rig, step_logs), thesis, stroke=spec.stroke)
+    methods = [r.method for r in result.stages]
+    assert methods == ["step", "linear"]
+    linear = result.stages[1]
+    # Started from the step stage's estimates, not from the prior.
+    assert linear.extra["start"]["Kv"] == pytest.approx(result.stages[0].estimates["Kv"])
+    assert linear.fit_percent_validation >= 80.0
+    assert linear.identified, linear.reasons
+    # The parameter set the controllers design from carries the fit (5.20)-(5.22).
+    model = linear_model(result.params.linear)
+    assert model.wn == pytest.approx(linear.estimates["wn"], rel=1e-9)
+    assert model.zeta == pytest.approx(linear.estimates["zeta"], rel=1e-9)
+
+
+def test_random_valve_log_linear_not_trusted_exit_3(tmp_path):
+    # The issue's random valve input U(4, 6) V held 0.2-1 s on the LuGre rig: most levels sit in the
+    # dead band, the linear model cannot hold 20 s of held-out data, and the CLI says so.
+    spec = plants.SMALL
+    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
+    log = experiments.run(experiments.random_valve(60.0, seed=4, hold=(0.2, 1.0), stroke=spec.stroke), plant, stroke=spec.stroke)
+    path = tmp_path / "random.csv"
+    write_log(log, path)
+    out_file = tmp_path / "out.json"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["identify", str(path), "--method", "linear", "--json"])
+    out = json.loads(buf.getvalue())
+    assert code == 3
+    assert out["identified"] is False
+    assert any("validation" in r for r in out["reasons"]) and out["fit_percent_validation"] < 50.0
+    assert out["bounds"]["wn"] == [5.0, 200.0]
+    del out_file
+
+
+def test_cli_step_log_per_step_and_save_params(tmp_path, step_logs):
+    spec = plants.HEAVY
+    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
+    rig = (spec, plant)
+    path = tmp_path / "steps.csv"
+    write_log(_step_log(rig, step_logs), path)
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    saved = tmp_path / "fitted.json"
+    with contextlib.redirect_stdout(buf):
+        code = main(["identify", str(path), "--method", "auto", "--save-params", str(saved), "--json"])
+    out = json.loads(buf.getvalue())
+    assert code == (0 if out["identified"] else 3)
+    step = out["stages"][0]
+    assert step["method"] == "step" and len(step["steps"]) >= 28
+    assert sum(s["status"] == "steady" for s in step["steps"]) == step["steps_steady"]
+    params = load_json(saved)
+    linear = out["stages"][1]
+    assert params.control.V_hi == pytest.approx(linear["V_hi"]) and params.cylinders[0].V_low == pytest.approx(linear["V_low"])
+    slmc = make_controller("slmc", params)
+    # The SLMC's surface (6.2) from the fitted linear model: c1 = wn^2, c2 = 2 zeta wn.
+    assert slmc.settings.c1 == pytest.approx(linear["wn"] ** 2, rel=1e-9)
+    assert slmc.settings.c2 == pytest.approx(2 * linear["zeta"] * linear["wn"], rel=1e-9)
+
+
+def test_not_a_step_log_says_why():
+    t = np.arange(500) * 0.01
+    u = 5.0 + 0.5 * np.sin(t)
+    from msplab.identification.logs import Log
+
+    log = Log(t=t, u_valve=u[:, None], x=np.full((500, 1), 0.5), source="sine.csv")
+    with pytest.raises(LogError, match=r"sine.csv: not a step log: the valve rests at 5 V in 0\.\d %.*need at least 5 %"):
+        steps.fit_steps(log)
+
+
+def test_nonlinear_stops_at_its_time_budget(thesis):
+    plant = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=1)
+    log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), plant, stroke=1.0)
+    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.5)
+    assert report.status == OVER_BUDGET and not report.identified
+    assert any("Time_Budget_Exceeded" in r for r in report.reasons)
+    assert report.solve_time < 30.0
