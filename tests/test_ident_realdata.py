@@ -39,3 +39,34 @@ def test_zillen_friction_grows_with_pressure():
     total = [row["F_coulomb"] + row["viscous"] * 0.01 for row in result["tests"]]
     assert all(3.0 < f < 12.0 for f in total)
     assert result["k_p"] > 0 and np.all(np.diff(total) > 0)
+
+
+def test_emps_idim_ls_reproduces_the_benchmark():
+    from msplab.identification import idim
+
+    est = realdata.read_emps(DATA / "emps/DATA_EMPS.mat")
+    val = realdata.read_emps(DATA / "emps/DATA_EMPS_PULSES.mat")
+    report = idim.idim_ls(est)
+    e = report.estimates
+    # The description's printed test vector (SOURCE.md): M = 95.1089 kg, Fv = 203.5034 N s/m,
+    # Fc = 20.3935 N, offset = -3.1648 N, relative error 4.08 %, condition number 25.99;
+    # cross-test on the pulses file 5.98 %.
+    assert e["mass"] == pytest.approx(95.1089, rel=1e-3)
+    assert e["viscous"] == pytest.approx(203.5034, rel=1e-3)
+    assert e["F_coulomb"] == pytest.approx(20.3935, rel=1e-3)
+    assert e["offset"] == pytest.approx(-3.1648, rel=1e-3)
+    assert report.extra["relative_error_percent"] == pytest.approx(4.08, abs=0.01)
+    assert report.extra["condition_number"] == pytest.approx(25.99, abs=0.01)
+    theta = np.array([e[name] for name in idim.NAMES])
+    assert idim.relative_error(val, theta) == pytest.approx(5.98, abs=0.01)
+
+
+def test_cli_emps_reports_both_fits(capsys):
+    import json
+
+    from msplab.cli import main
+
+    assert main(["identify", str(DATA / "emps/DATA_EMPS.mat"), "--method", "load", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["idim_ls"]["method"] == "idim-ls" and "validation" in out
+    assert out["idim_ls"]["validation_relative_error_percent"] == pytest.approx(5.98, abs=0.01)

@@ -11,7 +11,7 @@ import numpy as np
 from msplab.commands.common import (
     CliError, add_output_options, add_params_options, emit, finite_positive, params_from_args, pyplot,
 )
-from msplab.identification import linearfit, load, nonlinear, openloop, pipeline, realdata, steps
+from msplab.identification import idim, linearfit, load, nonlinear, openloop, pipeline, realdata, steps
 from msplab.hardware.logs import read_can_log
 from msplab.identification.logs import read_log
 
@@ -100,13 +100,24 @@ def _identify(args: argparse.Namespace) -> int:
 def _emps(args: argparse.Namespace, path: Path) -> int:
     data = realdata.read_emps(path)
     report = load.fit_emps(data)
-    out = {"log": str(path), **report.to_dict()}
-    text = report.summary()
+    benchmark = idim.idim_ls(data)
+    out = {"log": str(path), **report.to_dict(), "idim_ls": benchmark.to_dict()}
+    text = report.summary() + "\n" + benchmark.summary()
+    text += (
+        f"\n  relative error {benchmark.extra['relative_error_percent']:.2f} %, "
+        f"condition number {benchmark.extra['condition_number']:.2f}"
+    )
     pulses = path.with_name("DATA_EMPS_PULSES.mat")
     if pulses.is_file() and pulses != path:
         from msplab.identification.fitting import fit_percent
 
         val = realdata.read_emps(pulses)
+        theta = np.array([benchmark.estimates[name] for name in idim.NAMES])
+        out["idim_ls"]["validation_relative_error_percent"] = idim.relative_error(val, theta)
+        text += (
+            f"\n  IDIM-LS cross-test on {pulses.name}: relative error "
+            f"{out['idim_ls']['validation_relative_error_percent']:.2f} %"
+        )
         q, vir = load.simulate_emps(val, report.estimates)
         out["validation"] = {
             "file": str(pulses),
