@@ -1,15 +1,43 @@
-"""Identification speed: linear fit of a 60 s log (target < 5 s), nonlinear multiple-shooting fit
-of a 60 s, 100 Hz log (target < 60 s). Prints wall times and IPOPT iteration counts.
+"""Identification speed: the linear fit and the nonlinear fit of a 60 s twin log, and the whole
+``auto`` pipeline on 60 s logs (target: under 60 s on this 2-core machine; the nonlinear stage
+never runs past its budget). Prints wall times, iterations and whether each target was met.
+
+Logs: the twin far from the thesis preset (random control input), and the foreign LuGre rig of
+``tests/plants.py`` (a random control input through its ramp offsets, as the thesis's 5.2.3).
 
 Run: ``.venv/bin/python benchmarks/bench_identification.py``.
 """
 
 import dataclasses
+import sys
 import time
+from pathlib import Path
 
 from msplab import twin
-from msplab.identification import experiments, linearfit, nonlinear
+from msplab.identification import experiments, linearfit, nonlinear, pipeline
 from msplab.models.parameters import preset
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import plants  # noqa: E402
+
+AUTO_TARGET = 60.0
+"""Wall time of the auto pipeline on a 60 s log, s."""
+BUDGET = 30.0
+"""Nonlinear budget used inside the auto pipeline here, s."""
+
+
+def _auto(name: str, log, prior, stroke: float) -> None:
+    start = time.perf_counter()
+    result = pipeline.identify(log, prior, stroke=stroke, nonlinear_budget=BUDGET)
+    total = time.perf_counter() - start
+    stages = ", ".join(
+        f"{r.method} {r.solve_time:.1f} s ({r.iterations} it, validation "
+        f"{r.fit_percent_validation if r.fit_percent_validation is not None else float('nan'):.1f} %)"
+        for r in result.stages
+    )
+    verdict = "met" if total < AUTO_TARGET else "NOT met"
+    print(f"auto pipeline on {name}: {total:.1f} s total [{stages}]; identified: {result.identified}; "
+          f"target < {AUTO_TARGET:g} s {verdict}")
 
 
 def main() -> None:
@@ -31,6 +59,13 @@ def main() -> None:
             f"{report.iterations} iterations, fit {report.fit_percent:.1f} %, "
             f"validation {report.fit_percent_validation:.1f} %"
         )
+    _auto("the far twin (60 s, pressures logged)", log, thesis, a.stroke)
+    rig = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=1)
+    V_hi, V_low = plants.key_offsets(rig)
+    foreign = experiments.run(
+        experiments.random_control(60.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=rig.stroke), rig, stroke=rig.stroke
+    )
+    _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke)
 
 
 if __name__ == "__main__":

@@ -262,3 +262,17 @@ def key_kv(plant: ForeignPlant, V_hi: float, V_low: float, u: float = 0.5) -> tu
             raise RuntimeError(f"{plant.spec.name}: the {sign:+g} step crossed mid-stroke in {inside.sum()} samples")
         out.append(float(sign * z[inside, 1].mean()) / u)
     return out[0], out[1]
+
+
+def user_prior(spec: ForeignSpec, params):
+    """``params`` with what a user knows of the rig written in: stroke, bore and rod areas, chamber
+    volumes at mid-stroke, moving mass and load force. Valve, friction and supply stay the prior's."""
+    import dataclasses
+
+    act = dataclasses.replace(
+        params.actuator, stroke=spec.stroke, area_A=spec.area_A, area_B=spec.area_B,
+        area_rod=spec.area_A - spec.area_B, volume_A0=spec.dead_A + spec.area_A * spec.stroke / 2,
+        volume_B0=spec.dead_B + spec.area_B * spec.stroke / 2, mass_piston=spec.mass, mass_load=0.0,
+        F_load=spec.load,
+    )
+    return dataclasses.replace(params, actuator=act)

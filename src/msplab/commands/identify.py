@@ -14,6 +14,7 @@ from msplab.commands.common import (
 from msplab.identification import idim, linearfit, load, nonlinear, openloop, pipeline, realdata, steps
 from msplab.hardware.logs import read_can_log
 from msplab.identification.logs import read_log
+from msplab.models.piston import FRICTION_MODELS
 
 CAN_LOG_SUFFIXES = (".asc", ".blf")
 """CAN logs that ``msplab run`` writes; decoded through the DBC into the log format."""
@@ -44,6 +45,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cylinder", type=int, default=1, help="cylinder of a three-cylinder log, 1-3 (default 1)")
     parser.add_argument("--save-params", metavar="FILE", help="write the fitted parameter set as JSON")
     parser.add_argument(
+        "--friction", choices=FRICTION_MODELS, default="stick-slip",
+        help="friction law of the nonlinear model (default stick-slip, the twin's, with a Stribeck fall)",
+    )
+    parser.add_argument(
+        "--supply", type=finite_positive, metavar="PA",
+        help="supply pressure, Pa absolute, if known (default: the log's ps_Pa column, else fitted)",
+    )
+    parser.add_argument(
+        "--fit-dead-band", action="store_true",
+        help="--method nonlinear: also fit the valve's dead band (overlap, null, edge; --method auto always does)",
+    )
+    parser.add_argument(
         "--budget", type=finite_positive, default=120.0,
         help="wall-time budget of the nonlinear fit, s (default 120; past it the fit stops, not identified)",
     )
@@ -66,7 +79,10 @@ def _identify(args: argparse.Namespace) -> int:
         raise CliError(f"--cylinder {args.cylinder}: the log has {log.n} cylinder(s)")
     log = log.cylinder(args.cylinder - 1)
     if args.method == "auto":
-        result = pipeline.identify(log, params, cylinder=args.cylinder - 1, nonlinear_budget=args.budget)
+        result = pipeline.identify(
+            log, params, cylinder=args.cylinder - 1, nonlinear_budget=args.budget, friction=args.friction,
+            supply=args.supply,
+        )
         if args.save_params:
             from msplab.models.parameters import save_json
 
@@ -81,7 +97,9 @@ def _identify(args: argparse.Namespace) -> int:
     elif args.method == "linear":
         report = linearfit.fit_linear(log, params)
     elif args.method == "nonlinear":
-        report = nonlinear.fit_nonlinear(log, params, budget=args.budget)
+        report = nonlinear.fit_nonlinear(
+            log, params, budget=args.budget, valve=args.fit_dead_band, friction=args.friction, supply=args.supply
+        )
     else:
         report = load.fit_load_log(log, params.actuator)
     if args.save_params:

@@ -29,12 +29,14 @@ and the Gauss-Newton errors say so; with logged pressures the force balance pins
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import casadi as ca
 import numpy as np
 from scipy.signal import savgol_filter
 
 from msplab.identification.fitting import (
+    OVER_BUDGET,
     FitReport,
     fit_percent,
     identifiability_warnings,
@@ -48,29 +50,48 @@ from msplab.models.parameters import Parameters
 from msplab.twin import ENCODER_STEP, actuator_sample
 
 FREE = ("Cv", "F_static", "F_coulomb", "beta", "mass")
-"""Estimated actuator parameters, in the order of ``theta``."""
+"""Estimated actuator parameters by default, in the order of ``theta``."""
+VALVE = ("u_overlap", "u_null", "u_edge")
+"""The valve's dead band: overlap (V), null offset (V) and edge rounding (V), added by ``valve=True``."""
+SUPPLY = "P_supply"
+"""Name of the supply pressure (Pa) when it is fitted."""
+BOUNDS = {
+    "Cv": (1e-5, 2e-2), "F_static": (0.0, 500.0), "F_coulomb": (0.0, 300.0), "beta": (0.0, 1e4),
+    "mass": (0.5, 400.0), "u_overlap": (0.0, 2.0), "u_null": (-0.5, 0.5), "u_edge": (0.0, 0.6),
+    SUPPLY: (2.0e5, 1.2e6),
+}
+"""Bounds of every parameter the fit can estimate (SI; V for the valve)."""
+SCALE_FLOOR = {"u_null": 0.1, "u_edge": 0.1, "u_overlap": 0.1, "F_static": 1.0, "F_coulomb": 1.0, "beta": 10.0}
+"""Smallest scale (units of the parameter) of a decision variable whose start value is near 0."""
 _Z_SCALE = np.array([1.0, 1.0, 1.0e5, 1.0e5])
 
 
-def step_function(params, substeps: int = 5) -> ca.Function:
-    """``step(z_old[4], z_new[4], u[2], theta[5]) -> residual[4]`` over one 10 ms sample.
+def step_function(params, substeps: int = 5, free=FREE, scale=None, friction: str = "stick-slip", fit_supply: bool = False) -> ca.Function:
+    """``step(z_old[4], z_new[4], u[2], theta[n]) -> residual[4]`` over one 10 ms sample.
 
     The residual is ``z_new`` minus the twin's sample from ``z_old``, in the fit's scaling:
     ``z = (x [m], xdot [m/s], p_A [bar], p_B [bar])``, ``u = (u_valve [V], p_supply [bar])``,
-    ``theta`` = :data:`FREE` divided by their values in ``params`` (ActuatorParameters).
+    ``theta`` = the ``free`` parameters (ActuatorParameters fields, then ``P_supply`` when
+    ``fit_supply``, which replaces ``u[1]``) divided by ``scale`` (default their values in
+    ``params``).
     """
-    sample = actuator_sample(params, FREE, substeps)
-    nominal = ca.DM([params.Cv, params.F_static, params.F_coulomb, params.beta, params.mass])
-    scale = ca.DM(_Z_SCALE)
-    z_old, z_new, u, th = ca.MX.sym("z_old", 4), ca.MX.sym("z_new", 4), ca.MX.sym("u", 2), ca.MX.sym("theta", 5)
-    z_next, _ = sample(z_old * scale, ca.vertcat(u[0], u[1] * 1e5), th * nominal)
-    return ca.Function("nonlinear_step", [z_old, z_new, u, th], [z_new - z_next / scale])
+    free = tuple(free)
+    sample = actuator_sample(params, free, substeps, friction)
+    names = free + ((SUPPLY,) if fit_supply else ())
+    if scale is None:
+        scale = [getattr(params, n) if n != "mass" else params.mass for n in names]
+    n = len(names)
+    z_old, z_new, u, th = ca.MX.sym("z_old", 4), ca.MX.sym("z_new", 4), ca.MX.sym("u", 2), ca.MX.sym("theta", n)
+    phys = th * ca.DM(list(scale))
+    supply = phys[n - 1] if fit_supply else u[1] * 1e5
+    z_next, _ = sample(z_old * ca.DM(_Z_SCALE), ca.vertcat(u[0], supply), phys[: len(free)])
+    return ca.Function("nonlinear_step", [z_old, z_new, u, th], [z_new - z_next / ca.DM(_Z_SCALE)])
 
 
 def _simulate(step: ca.Function, z0: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """States (4, K + 1) from ``z0`` over inputs ``u`` (2, K): ``step`` is explicit in z_new."""
     z, uu = ca.MX.sym("z", 4), ca.MX.sym("u", 2)
-    th = ca.MX.sym("theta", 5)
+    th = ca.MX.sym("theta", step.size1_in(3))
     one = ca.Function("one", [z, uu, th], [-step(z, ca.DM.zeros(4), uu, th)])
     z_all = one.mapaccum("forward", u.shape[1])(z0, u, ca.repmat(ca.DM(theta), 1, u.shape[1]))
     return np.hstack([np.asarray(z0, float)[:, None], np.asarray(z_all, float)])
@@ -84,6 +105,11 @@ def fit_nonlinear(
     pressure_sigma: float = 2000.0,
     max_iter: int = 300,
     budget: float = 120.0,
+    valve: bool = False,
+    friction: str = "stick-slip",
+    supply: float | None = None,
+    fit_mass: bool = True,
+    starts: int = 1,
 ) -> FitReport:
     """Fit C_v, F_static, F_coulomb, beta, mass and the initial pressures to a one-cylinder log.
 
@@ -102,8 +128,21 @@ def fit_nonlinear(
     max_iter : int
         IPOPT iteration limit.
     budget : float
-        Wall-time budget of the solver, s: past it the fit stops with the iterate it has,
-        reported as not identified (status ``Time_Budget_Exceeded``).
+        Wall-time budget of all solver runs together, s: past it the fit stops with the best
+        iterate it has, reported as not identified (status ``Time_Budget_Exceeded``).
+    valve : bool
+        Also estimate the valve's dead band (:data:`VALVE`), started from ``params``.
+    friction : str
+        Friction law of the model, ``"stick-slip"`` (the twin's, with its Stribeck fall from
+        static to Coulomb) or ``"smooth"`` (:mod:`msplab.models.piston`); reported.
+    supply : float or None
+        Supply pressure, Pa: given (used as is), or None to use the log's ``ps_Pa`` column, or
+        when the log has none, to fit it from ``params.actuator.P_supply``.
+    fit_mass : bool
+        Estimate the moving mass (else it is the prior's, as a user who weighed it gives it).
+    starts : int
+        Starts of a multi-start: the first from ``params``, the others with C_v and the
+        friction forces scaled by 0.7 and 1.4 in turn; the best objective is kept.
 
     Returns
     -------
@@ -118,9 +157,17 @@ def fit_nonlinear(
     if not 20 <= n_fit <= N:
         raise ValueError(f"validation_fraction = {validation_fraction!r} leaves {n_fit} of {N} samples to fit")
     dt = float(np.median(np.diff(log.t)))
-    step = step_function(act, int(substeps))
     y = log.x[:, 0]
-    ps = log.p_supply if log.p_supply is not None else np.full(N, act.P_supply)
+    fit_supply = supply is None and log.p_supply is None
+    if supply is not None:
+        ps = np.full(N, float(supply))
+    else:
+        ps = log.p_supply if log.p_supply is not None else np.full(N, act.P_supply)
+    free = tuple(n for n in FREE if fit_mass or n != "mass") + (VALVE if valve else ())
+    names_theta = free + ((SUPPLY,) if fit_supply else ())
+    start_values = np.array([act.mass if n == "mass" else getattr(act, n) for n in names_theta], float)
+    scale = np.maximum(np.abs(start_values), [SCALE_FLOOR.get(n, 1e-12) for n in names_theta])
+    step = step_function(act, int(substeps), free, scale, friction, fit_supply)
     has_p = log.p_A is not None and log.p_B is not None
 
     def inputs(a: int, b: int) -> np.ndarray:
@@ -140,23 +187,40 @@ def fit_nonlinear(
     if has_p:
         pA, pB = log.p_A[:n_fit, 0], log.p_B[:n_fit, 0]
     else:
-        pA0, pB0 = equilibrium_pressures(act)
+        pA0, pB0 = equilibrium_pressures(dataclasses.replace(act, P_supply=float(np.mean(ps))))
         pA, pB = np.full(n_fit, pA0), np.full(n_fit, pB0)
     z_guess = np.vstack([y[:n_fit], v, pA / 1e5, pB / 1e5])
-    theta0 = np.ones(len(FREE))
-    lb = np.array([0.05, 0.0, 0.0, 0.0, 0.1])
-    ub = np.array([20.0, 20.0, 20.0, 20.0, 20.0])
-    p_lo, p_hi = 0.5 * act.P_atm / 1e5, 1.5 * float(np.max(ps)) / 1e5
+    lb = np.array([BOUNDS[n][0] for n in names_theta]) / scale
+    ub = np.array([BOUNDS[n][1] for n in names_theta]) / scale
+    theta0 = np.clip(start_values / scale, lb, ub)
+    p_lo, p_hi = 0.5 * act.P_atm / 1e5, 1.5 * max(float(np.max(ps)), BOUNDS[SUPPLY][1] if fit_supply else 0.0) / 1e5
     z_bounds = (np.array([-0.05, -5.0, p_lo, p_lo]), np.array([act.stroke + 0.05, 5.0, p_hi, p_hi]))
-    sol = shooting_fit(
-        step, inputs(0, n_fit - 1), Y, outputs, sigma, theta0, (lb, ub), z_guess, z_bounds,
-        max_iter=max_iter, budget=budget,
-    )
-    nominal = np.array([act.Cv, act.F_static, act.F_coulomb, act.beta, act.mass])
-    theta = sol.theta * nominal
-    scale = np.concatenate([nominal, _Z_SCALE])
-    std = sol.std * scale
-    names = list(FREE) + ["x0", "v0", "pA0", "pB0"]
+    deadline = time.perf_counter() + budget
+    sol, tried = None, []
+    for k in range(max(int(starts), 1)):
+        factor = (1.0, 0.7, 1.4)[k % 3]
+        start = theta0.copy()
+        for i, n in enumerate(names_theta):
+            if n in ("Cv", "F_static", "F_coulomb"):
+                start[i] = np.clip(start[i] * factor, lb[i], ub[i])
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            break
+        trial = shooting_fit(
+            step, inputs(0, n_fit - 1), Y, outputs, sigma, start, (lb, ub), z_guess, z_bounds,
+            max_iter=max_iter, budget=left,
+        )
+        objective = 0.5 * float(np.dot(trial.residual, trial.residual)) if trial.residual.size else np.inf
+        tried.append({"start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations})
+        if sol is None or objective < best_objective:
+            sol, best_objective = trial, objective
+            if trial.status == OVER_BUDGET:
+                break
+    iterations = sum(t["iterations"] for t in tried)
+    solve_time = budget - max(deadline - time.perf_counter(), 0.0)
+    theta = sol.theta * scale
+    std = sol.std * np.concatenate([scale, _Z_SCALE])
+    names = list(names_theta) + ["x0", "v0", "pA0", "pB0"]
     values = np.concatenate([theta, sol.z[:, 0] * _Z_SCALE])
 
     x_fit = sol.z[0]
@@ -165,22 +229,23 @@ def fit_nonlinear(
     if n_fit < N - 1:
         z_val = _simulate(step, sol.z[:, -1], inputs(n_fit - 1, N - 1), sol.theta)
         validation = fit_percent(y[n_fit:], z_val[0, 1:])
-    report_names = list(FREE) + ["pA0", "pB0"]
+    report_names = list(names_theta) + ["pA0", "pB0"]
     keep = [names.index(n) for n in report_names]
     warnings += identifiability_warnings(report_names, values[keep], std[keep])
-    Cv, F_static, F_coulomb, beta, mass = map(float, theta)
+    est = dict(zip(names_theta, map(float, theta)))
+    mass = est.get("mass", act.mass)
     fitted = None
-    if F_coulomb <= F_static and mass > act.mass_load:
+    if est["F_coulomb"] <= est["F_static"] and mass > act.mass_load:
+        changes = {n: v for n, v in est.items() if n not in ("mass",)}
+        changes["mass_piston"] = mass - act.mass_load
+        if fit_supply or supply is not None:
+            changes[SUPPLY] = float(est.get(SUPPLY, supply if supply is not None else act.P_supply))
         fitted = dataclasses.replace(
-            params,
-            actuator=dataclasses.replace(
-                act, Cv=Cv, F_static=F_static, F_coulomb=F_coulomb, beta=beta, mass_piston=mass - act.mass_load
-            ),
-            name=f"nonlinear fit of {log.source}",
+            params, actuator=dataclasses.replace(act, **changes), name=f"nonlinear fit of {log.source}"
         )
     else:
         warnings.append(
-            f"the estimates (F_coulomb {F_coulomb:.3g} N, F_static {F_static:.3g} N, mass {mass:.3g} kg) "
+            f"the estimates (F_coulomb {est['F_coulomb']:.3g} N, F_static {est['F_static']:.3g} N, mass {mass:.3g} kg) "
             "do not form a valid parameter set: no parameter set returned"
         )
     return FitReport(
@@ -190,12 +255,17 @@ def fit_nonlinear(
         fit_percent=fit,
         fit_percent_validation=validation,
         residuals=residual_stats(y[:n_fit] - x_fit),
-        iterations=sol.iterations,
-        solve_time=sol.solve_time,
+        iterations=iterations,
+        solve_time=solve_time,
         warnings=warnings,
         params=fitted,
-        bounds={n: (float(lo * v), float(hi * v)) for n, lo, hi, v in zip(FREE, lb, ub, nominal)},
+        bounds={n: BOUNDS[n] for n in names_theta},
         status=sol.status,
-        problems=solver_problems(sol.status, sol.iterations),
-        extra={"substeps": int(substeps), "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit},
+        problems=solver_problems(sol.status, iterations),
+        extra={
+            "substeps": int(substeps), "friction": friction, "valve_dead_band_fitted": bool(valve),
+            "supply": "fitted" if fit_supply else ("given" if supply is not None else "logged"),
+            "budget_s": float(budget), "starts": tried,
+            "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit,
+        },
     )

@@ -7,9 +7,9 @@
    offsets and K_v of stages 1-2; w_n and zeta, which no earlier stage measures, start from
    each of :data:`LINEAR_STARTS` and the start with the best fit to the fitting data (not the
    held-out part) is kept;
-4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) started from
-   the linear one: C_v scaled from the prior by the fitted K_v (the step velocity is
-   proportional to the valve's flow area), the prior's offsets replaced. It runs under a wall-time budget.
+4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) with the valve's
+   dead band free, started from the linear one (:func:`nonlinear_start`), under a wall-time
+   budget; the friction law is a choice and the supply pressure is given, logged or fitted.
 
 What a log supports: a ramp log (valve moving away from 5 V in small monotone increments)
 gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 (and,
@@ -115,6 +115,27 @@ def _linear_start(params: Parameters, wn: float, zeta: float) -> Parameters:
     )
 
 
+def nonlinear_start(params: Parameters, prior: Parameters, linear: dict) -> Parameters:
+    """Start of the nonlinear stage from the linear estimates ``linear`` (``Kv`` m/(V s), ``V_hi``,
+    ``V_low`` V).
+
+    C_v is the prior's scaled by the fitted K_v over the prior's (the steady speed of a step is
+    proportional to the flow area); the dead band places the two metering edges
+    ``0.025 / K_v`` V (the opening past an edge that gives the 2.5 cm/s of the offset rule) inside
+    the offsets: ``u_overlap = (e_hi + e_low) / 2``, ``u_null = (e_hi - e_low) / 2`` for edges
+    ``e = V - 0.025 / K_v``; the edge rounding starts at 0.1 V. Mass, geometry and load stay the
+    prior's (what a user knows of the rig).
+    """
+    Kv = linear["Kv"]
+    delta = steps.OFFSET_VELOCITY / Kv
+    e_hi, e_low = max(linear["V_hi"] - delta, 0.0), max(linear["V_low"] - delta, 0.0)
+    act = params.actuator
+    return dataclasses.replace(params, actuator=dataclasses.replace(
+        act, Cv=prior.actuator.Cv * Kv / prior.linear.Kv, u_overlap=0.5 * (e_hi + e_low),
+        u_null=0.5 * (e_hi - e_low), u_edge=0.1,
+    ))
+
+
 def identify(
     log: Log,
     params: Parameters,
@@ -122,6 +143,8 @@ def identify(
     cylinder: int = 0,
     nonlinear_budget: float = 120.0,
     run_nonlinear: bool = True,
+    friction: str = "stick-slip",
+    supply: float | None = None,
 ) -> PipelineResult:
     """Run the stages ``log`` supports (module docstring) and collect the parameter set.
 
@@ -140,6 +163,10 @@ def identify(
         Wall-time budget of the nonlinear stage, s.
     run_nonlinear : bool
         Run stage 4 on logs that support it.
+    friction : str
+        Friction law of stage 4 (:func:`msplab.identification.nonlinear.fit_nonlinear`).
+    supply : float or None
+        Supply pressure, Pa, if known (else the log's, else fitted by stage 4).
     """
     stroke = stroke or params.actuator.stroke
     stages, skipped = [], {}
@@ -181,10 +208,10 @@ def identify(
     elif not run_nonlinear:
         skipped["nonlinear"] = "not asked for"
     else:
-        act = out.actuator
-        start = dataclasses.replace(out, actuator=dataclasses.replace(act, Cv=act.Cv * lin["Kv"] / params.linear.Kv))
-        nl = nonlinear.fit_nonlinear(log, start, budget=nonlinear_budget)
-        nl.extra["budget_s"] = nonlinear_budget
+        nl = nonlinear.fit_nonlinear(
+            log, nonlinear_start(out, params, lin), budget=nonlinear_budget, valve=True,
+            friction=friction, supply=supply, fit_mass=False,
+        )
         stages.append(nl)
         if nl.params is not None and nl.identified:
             out = dataclasses.replace(out, actuator=nl.params.actuator)
