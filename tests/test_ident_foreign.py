@@ -8,6 +8,7 @@ Stribeck rig on 8.5 bar, with different dead bands, valve laws and strokes.
 """
 
 import dataclasses
+import functools
 import json
 
 import numpy as np
@@ -17,7 +18,7 @@ import plants
 from msplab.cli import main
 from msplab.identification import experiments, nonlinear, openloop, pipeline, steps
 from msplab.identification.fitting import OVER_BUDGET
-from msplab.identification.logs import LogError, write_log
+from msplab.identification.logs import Log, LogError, write_log
 from msplab.models.linear import linear_model
 from msplab.models.parameters import load_json
 from msplab.platform.controller import make_controller
@@ -25,27 +26,25 @@ from msplab.platform.controller import make_controller
 SPECS = {"small": plants.SMALL, "heavy": plants.HEAVY}
 
 
-@pytest.fixture(scope="module", params=sorted(SPECS))
-def rig(request):
-    """(spec, plant with encoder noise, key offsets (V_hi, V_low), key K_v (ext, ret))."""
-    spec = SPECS[request.param]
-    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
+def _plant(name):
+    """(a fresh plant with encoder noise, key offsets (V_hi, V_low), key K_v (ext, ret)) of a rig."""
+    return (plants.ForeignPlant(SPECS[name], noise_std=1e-4, seed=1), *_keys(name))
+
+
+@functools.lru_cache(maxsize=None)
+def _keys(name):
+    """Answer keys of a rig: offsets (V_hi, V_low) in V, K_v (ext, ret) in m/(V s)."""
+    plant = plants.ForeignPlant(SPECS[name])
     offsets = plants.key_offsets(plant)
-    return spec, plant, offsets, plants.key_kv(plant, *offsets)
+    return offsets, plants.key_kv(plant, *offsets)
 
 
-@pytest.fixture(scope="module")
-def step_logs():
-    """The step log of the issue (28 steps out and back, held 0.4-1 s, 0.5 s rests) per plant."""
-    return {}
-
-
-def _step_log(rig, cache):
-    spec, plant = rig[0], rig[1]
-    if spec.name not in cache:
-        design = experiments.steps(seed=3, stroke=spec.stroke)
-        cache[spec.name] = experiments.run(design, plant, stroke=spec.stroke, margin=0.1)
-    return cache[spec.name]
+@functools.lru_cache(maxsize=None)
+def _step_log(name):
+    """The step log of the issue (28 steps out and back, held 0.4-1 s, 0.5 s rests)."""
+    spec = SPECS[name]
+    design = experiments.steps(seed=3, stroke=spec.stroke)
+    return experiments.run(design, _plant(name)[0], stroke=spec.stroke, margin=0.1)
 
 
 def test_keys_are_far_apart():
@@ -59,8 +58,9 @@ def test_keys_are_far_apart():
     assert keys["heavy"][0][1] - keys["small"][0][1] > 0.1
 
 
-def test_ramp_offsets_within_50_mV(rig):
-    spec, plant, (V_hi, V_low), _ = rig
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_ramp_offsets_within_50_mV(name):
+    spec, (plant, (V_hi, V_low), _) = SPECS[name], _plant(name)
     found = {}
     for direction, x0 in (("up", 0.1), ("down", 0.9)):
         design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
@@ -83,10 +83,10 @@ def test_several_ramps_in_one_log_each_reported():
     assert report.estimates["V_low"] == pytest.approx(V_low, abs=0.05)
 
 
-def test_step_log_gives_every_step(rig, step_logs):
-    spec, _, offsets, _ = rig
-    log = _step_log(rig, step_logs)
-    report = steps.fit_steps(log, *offsets, stroke=spec.stroke)
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_gives_every_step(name):
+    offsets = _plant(name)[1]
+    report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
     table = report.extra["steps"]
     # 28 designed steps (the end-stop guard may split one into two levels).
     assert len(table) >= 28
@@ -106,84 +106,61 @@ def test_step_log_gives_every_step(rig, step_logs):
 @pytest.mark.xfail(strict=True, reason=(
     "short steps after a history read K_v 6-9 % low: the chambers' common-mode pressure settles "
     "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
-def test_step_log_kv_within_5_percent(rig, step_logs):
-    spec, _, offsets, (kv_ext, kv_ret) = rig
-    report = steps.fit_steps(_step_log(rig, step_logs), *offsets, stroke=spec.stroke)
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_kv_within_5_percent(name):
+    _, offsets, (kv_ext, kv_ret) = _plant(name)
+    report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
     assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
 
 
-HEAVY_LINEAR = (
+@pytest.mark.xfail(strict=True, reason=(
     "the thesis's 3rd-order linear model holds 78-79 % of the held-out third on the 45 kg Stribeck rig "
-    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"
-)
+    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"))
+def test_auto_on_heavy_step_log_linear_validates(thesis):
+    result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke)
+    assert result.stages[-1].fit_percent_validation >= 80.0
 
 
-@pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=HEAVY_LINEAR))])
-def test_auto_on_step_log_linear_validates(name, step_logs, thesis):
-    plant = plants.ForeignPlant(SPECS[name], noise_std=1e-4, seed=1)
-    rig = (SPECS[name], plant)
-    spec = rig[0]
-    result = pipeline.identify(_step_log(rig, step_logs), thesis, stroke=spec.stroke)
-    methods = [r.method for r in result.stages]
-    assert methods == ["step", "linear"]
-    linear = result.stages[1]
-    # Started from the step stage's estimates, not from the prior.
-    assert linear.extra["start"]["Kv"] == pytest.approx(result.stages[0].estimates["Kv"])
-    assert linear.fit_percent_validation >= 80.0
-    assert linear.identified, linear.reasons
-    # The parameter set the controllers design from carries the fit (5.20)-(5.22).
-    model = linear_model(result.params.linear)
-    assert model.wn == pytest.approx(linear.estimates["wn"], rel=1e-9)
-    assert model.zeta == pytest.approx(linear.estimates["zeta"], rel=1e-9)
-
-
-def test_random_valve_log_linear_not_trusted_exit_3(tmp_path):
+def test_random_valve_log_linear_not_trusted_exit_3(tmp_path, capsys):
     # The issue's random valve input U(4, 6) V held 0.2-1 s on the LuGre rig: most levels sit in the
     # dead band, the linear model cannot hold 20 s of held-out data, and the CLI says so.
     spec = plants.SMALL
-    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
-    log = experiments.run(experiments.random_valve(60.0, seed=4, hold=(0.2, 1.0), stroke=spec.stroke), plant, stroke=spec.stroke)
+    design = experiments.random_valve(60.0, seed=4, hold=(0.2, 1.0), stroke=spec.stroke)
     path = tmp_path / "random.csv"
-    write_log(log, path)
-    out_file = tmp_path / "out.json"
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(["identify", str(path), "--method", "linear", "--json"])
-    out = json.loads(buf.getvalue())
+    write_log(experiments.run(design, _plant("small")[0], stroke=spec.stroke), path)
+    code = main(["identify", str(path), "--method", "linear", "--json"])
+    out = json.loads(capsys.readouterr().out)
     assert code == 3
     assert out["identified"] is False
     assert any("validation" in r for r in out["reasons"]) and out["fit_percent_validation"] < 50.0
     assert out["bounds"]["wn"] == [5.0, 200.0]
-    del out_file
 
 
-def test_cli_step_log_per_step_and_save_params(tmp_path, step_logs):
-    spec = plants.HEAVY
-    plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
-    rig = (spec, plant)
+def test_cli_auto_on_step_log_validates_and_saves_params(tmp_path, capsys):
+    # The LuGre rig's step log through `identify --method auto`: steps, then the linear model
+    # started from them, validated on the held-out third; the saved set designs the SLMC.
     path = tmp_path / "steps.csv"
-    write_log(_step_log(rig, step_logs), path)
-    import contextlib
-    import io
-
-    buf = io.StringIO()
+    write_log(_step_log("small"), path)
     saved = tmp_path / "fitted.json"
-    with contextlib.redirect_stdout(buf):
-        code = main(["identify", str(path), "--method", "auto", "--save-params", str(saved), "--json"])
-    out = json.loads(buf.getvalue())
-    assert code == (0 if out["identified"] else 3)
-    step = out["stages"][0]
-    assert step["method"] == "step" and len(step["steps"]) >= 28
+    code = main(["identify", str(path), "--method", "auto", "--save-params", str(saved), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert [stage["method"] for stage in out["stages"]] == ["step", "linear"]
+    step, linear = out["stages"]
+    assert len(step["steps"]) >= 28
     assert sum(s["status"] == "steady" for s in step["steps"]) == step["steps_steady"]
+    # Started from the step stage's estimates, not from the prior.
+    assert linear["start"]["Kv"] == pytest.approx(step["Kv"]) and linear["start"]["V_hi"] == pytest.approx(step["V_hi"])
+    assert linear["fit_percent_validation"] >= 80.0
+    assert code == 0 and out["identified"] is True and out["reasons"] == []
     params = load_json(saved)
-    linear = out["stages"][1]
     assert params.control.V_hi == pytest.approx(linear["V_hi"]) and params.cylinders[0].V_low == pytest.approx(linear["V_low"])
+    # The parameter set carries the fit through (5.20)-(5.22) ...
+    model = linear_model(params.linear)
+    assert model.wn == pytest.approx(linear["wn"], rel=1e-9) and model.zeta == pytest.approx(linear["zeta"], rel=1e-9)
+    assert params.linear.Kv == pytest.approx(linear["Kv"])
+    # ... and the SLMC's surface (6.2) is designed from it: c1 = wn^2, c2 = 2 zeta wn.
     slmc = make_controller("slmc", params)
-    # The SLMC's surface (6.2) from the fitted linear model: c1 = wn^2, c2 = 2 zeta wn.
     assert slmc.settings.c1 == pytest.approx(linear["wn"] ** 2, rel=1e-9)
     assert slmc.settings.c2 == pytest.approx(2 * linear["zeta"] * linear["wn"], rel=1e-9)
 
@@ -191,17 +168,33 @@ def test_cli_step_log_per_step_and_save_params(tmp_path, step_logs):
 def test_not_a_step_log_says_why():
     t = np.arange(500) * 0.01
     u = 5.0 + 0.5 * np.sin(t)
-    from msplab.identification.logs import Log
-
     log = Log(t=t, u_valve=u[:, None], x=np.full((500, 1), 0.5), source="sine.csv")
     with pytest.raises(LogError, match=r"sine.csv: not a step log: the valve rests at 5 V in 0\.\d %.*need at least 5 %"):
         steps.fit_steps(log)
 
 
 def test_nonlinear_stops_at_its_time_budget(thesis):
-    plant = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=1)
-    log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), plant, stroke=1.0)
+    log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), _plant("small")[0], stroke=1.0)
     report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.5)
     assert report.status == OVER_BUDGET and not report.identified
     assert any("Time_Budget_Exceeded" in r for r in report.reasons)
     assert report.solve_time < 30.0
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
+    "on the Stribeck rig the fit runs out of its 300 s budget with F_static on its 500 N bound and the supply "
+    "at 9.8 bar (8.5 true), although its held-out validation is 92 %")))])
+def test_auto_nonlinear_on_random_log(name, thesis):
+    # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
+    # mass and load are given (what a user knows), valve, friction and supply are not.
+    spec = SPECS[name]
+    plant, (V_hi, V_low), _ = _plant(name)
+    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
+    result = pipeline.identify(log, plants.user_prior(spec, thesis), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
+    linear, nl = result.stages
+    assert nl.method == "nonlinear" and nl.extra["valve_dead_band_fitted"] and nl.extra["supply"] == "fitted"
+    assert nl.fit_percent_validation >= 90.0
+    assert nl.identified, nl.reasons
+    # The supply pressure is the rig's (5 bar), not the prior's 7 bar.
+    assert nl.estimates["P_supply"] == pytest.approx(spec.supply, rel=0.03)

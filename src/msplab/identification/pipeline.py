@@ -31,7 +31,7 @@ from msplab.identification.fitting import FitReport
 from msplab.identification.logs import Log, LogError
 from msplab.models.parameters import Parameters
 
-LINEAR_STARTS = ((10.0, 0.7), (25.0, 0.4), (50.0, 0.3))
+LINEAR_STARTS = ((25.0, 0.4), (60.0, 0.3))
 """Start values (w_n rad/s, zeta) of the linear stage."""
 GENERIC_START = {"Kv": 0.5, "V_hi": 0.5, "V_low": 0.5}
 """Start of the linear stage on a log with neither ramps nor steps (m/(V s), V)."""
@@ -145,6 +145,7 @@ def identify(
     run_nonlinear: bool = True,
     friction: str = "stick-slip",
     supply: float | None = None,
+    substeps: int = 5,
 ) -> PipelineResult:
     """Run the stages ``log`` supports (module docstring) and collect the parameter set.
 
@@ -167,6 +168,9 @@ def identify(
         Friction law of stage 4 (:func:`msplab.identification.nonlinear.fit_nonlinear`).
     supply : float or None
         Supply pressure, Pa, if known (else the log's, else fitted by stage 4).
+    substeps : int
+        Implicit-Euler steps per 10 ms sample of stage 4 (5 steps as the twin; 2 runs about
+        three times faster, at the cost of the friction bias its docstring gives on twin logs).
     """
     stroke = stroke or params.actuator.stroke
     stages, skipped = [], {}
@@ -210,7 +214,7 @@ def identify(
     else:
         nl = nonlinear.fit_nonlinear(
             log, nonlinear_start(out, params, lin), budget=nonlinear_budget, valve=True,
-            friction=friction, supply=supply, fit_mass=False,
+            friction=friction, supply=supply, fit_mass=False, substeps=substeps,
         )
         stages.append(nl)
         if nl.params is not None and nl.identified:
