@@ -60,16 +60,14 @@ def test_keys_are_far_apart():
 
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_ramp_offsets_within_50_mV(name):
-    spec, (plant, (V_hi, V_low), _) = SPECS[name], _plant(name)
-    found = {}
-    for direction, x0 in (("up", 0.1), ("down", 0.9)):
+    spec, (V_hi, V_low) = SPECS[name], _keys(name)[0]
+    for direction, x0, key in (("up", 0.1, V_hi), ("down", 0.9, V_low)):
         design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
-        report = openloop.fit_ramps(experiments.run(design, plant, stroke=spec.stroke))
-        found.update(report.estimates)
-        # The stick-slip scatter gives each offset an uncertainty of a few tens of mV at most.
-        assert all(0 < s < 0.05 for s in report.std.values())
-    assert found["V_hi"] == pytest.approx(V_hi, abs=0.05)
-    assert found["V_low"] == pytest.approx(V_low, abs=0.05)
+        report = openloop.fit_ramps(experiments.run(design, _plant(name)[0], stroke=spec.stroke))
+        (value,), (std,) = report.estimates.values(), report.std.values()
+        assert value == pytest.approx(key, abs=0.05)
+        # The stick-slip scatter gives the offset an uncertainty of a few tens of mV at most.
+        assert 0 < std < 0.05
 
 
 def test_several_ramps_in_one_log_each_reported():
@@ -137,20 +135,42 @@ def test_random_valve_log_linear_not_trusted_exit_3(tmp_path, capsys):
     assert out["bounds"]["wn"] == [5.0, 200.0]
 
 
+def _ramp_offsets(name):
+    """(V_hi, V_low), V, by fit_ramps from one up and one down ramp log of the rig."""
+    spec, found = SPECS[name], {}
+    for direction, x0 in (("up", 0.1), ("down", 0.9)):
+        design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
+        found.update(openloop.fit_ramps(experiments.run(design, _plant(name)[0], stroke=spec.stroke)).estimates)
+    return found["V_hi"], found["V_low"]
+
+
+def test_step_offsets_extrapolated_are_not_trusted(capsys, tmp_path):
+    # The step log alone: its slowest steps run at 0.1 m/s, four times the 2.5 cm/s of the offset
+    # rule, so the offsets it reads off are extrapolations: exit 3 with the reason.
+    path = tmp_path / "steps.csv"
+    write_log(_step_log("small"), path)
+    assert main(["identify", str(path), "--method", "step", "--json"]) == 3
+    out = json.loads(capsys.readouterr().out)
+    assert out["identified"] is False and any("extrapolated" in r for r in out["reasons"])
+
+
 def test_cli_auto_on_step_log_validates_and_saves_params(tmp_path, capsys):
-    # The LuGre rig's step log through `identify --method auto`: steps, then the linear model
-    # started from them, validated on the held-out third; the saved set designs the SLMC.
+    # The LuGre rig's step log through `identify --method auto` with the offsets of its ramp logs:
+    # steps, then the linear model started from them, validated on the held-out third; the saved
+    # set designs the SLMC.
     path = tmp_path / "steps.csv"
     write_log(_step_log("small"), path)
     saved = tmp_path / "fitted.json"
-    code = main(["identify", str(path), "--method", "auto", "--save-params", str(saved), "--json"])
+    V_hi, V_low = _ramp_offsets("small")
+    code = main(["identify", str(path), "--method", "auto", "--offsets", str(V_hi), str(V_low),
+                 "--save-params", str(saved), "--json"])
     out = json.loads(capsys.readouterr().out)
     assert [stage["method"] for stage in out["stages"]] == ["step", "linear"]
     step, linear = out["stages"]
     assert len(step["steps"]) >= 28
     assert sum(s["status"] == "steady" for s in step["steps"]) == step["steps_steady"]
     # Started from the step stage's estimates, not from the prior.
-    assert linear["start"]["Kv"] == pytest.approx(step["Kv"]) and linear["start"]["V_hi"] == pytest.approx(step["V_hi"])
+    assert linear["start"]["Kv"] == pytest.approx(step["Kv"]) and linear["start"]["V_hi"] == pytest.approx(V_hi)
     assert linear["fit_percent_validation"] >= 80.0
     assert code == 0 and out["identified"] is True and out["reasons"] == []
     params = load_json(saved)

@@ -45,6 +45,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cylinder", type=int, default=1, help="cylinder of a three-cylinder log, 1-3 (default 1)")
     parser.add_argument("--save-params", metavar="FILE", help="write the fitted parameter set as JSON")
     parser.add_argument(
+        "--offsets", type=float, nargs=2, metavar=("V_HI", "V_LOW"),
+        help="valve offsets, V, from a ramp log of the same rig (--method step and auto; default: "
+        "read off the steps by the 2.5 cm/s rule, which needs a step near that speed)",
+    )
+    parser.add_argument(
         "--friction", choices=FRICTION_MODELS, default="stick-slip",
         help="friction law of the nonlinear model (default stick-slip, the twin's, with a Stribeck fall)",
     )
@@ -81,7 +86,7 @@ def _identify(args: argparse.Namespace) -> int:
     if args.method == "auto":
         result = pipeline.identify(
             log, params, cylinder=args.cylinder - 1, nonlinear_budget=args.budget, friction=args.friction,
-            supply=args.supply,
+            supply=args.supply, offsets=_offsets(args),
         )
         if args.save_params:
             from msplab.models.parameters import save_json
@@ -90,7 +95,7 @@ def _identify(args: argparse.Namespace) -> int:
         emit(args, {"log": str(path), "cylinder": args.cylinder, **result.to_dict()}, result.summary())
         return 0 if result.identified else NOT_IDENTIFIED
     if args.method == "step":
-        report = steps.fit_steps(log, stroke=params.actuator.stroke)
+        report = steps.fit_steps(log, *(_offsets(args) or (None, None)), stroke=params.actuator.stroke)
     elif args.method == "ramp":
         report = openloop.fit_ramps(log)
         report.params = openloop.with_offsets(params, report.estimates.get("V_hi"), report.estimates.get("V_low"))
@@ -113,6 +118,16 @@ def _identify(args: argparse.Namespace) -> int:
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
+
+
+def _offsets(args: argparse.Namespace) -> tuple[float, float] | None:
+    """``--offsets`` checked: each in [0, 5) V."""
+    if args.offsets is None:
+        return None
+    for name, value in zip(("V_HI", "V_LOW"), args.offsets):
+        if not 0.0 <= value < 5.0:
+            raise CliError(f"--offsets {name} = {value!r} V: must be in [0, 5) V")
+    return float(args.offsets[0]), float(args.offsets[1])
 
 
 def _emps(args: argparse.Namespace, path: Path) -> int:

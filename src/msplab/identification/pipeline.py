@@ -146,6 +146,7 @@ def identify(
     friction: str = "stick-slip",
     supply: float | None = None,
     substeps: int = 5,
+    offsets: tuple[float, float] | None = None,
 ) -> PipelineResult:
     """Run the stages ``log`` supports (module docstring) and collect the parameter set.
 
@@ -168,13 +169,17 @@ def identify(
         Friction law of stage 4 (:func:`msplab.identification.nonlinear.fit_nonlinear`).
     supply : float or None
         Supply pressure, Pa, if known (else the log's, else fitted by stage 4).
+    offsets : (float, float) or None
+        (V_hi, V_low), V, from a ramp log of the same rig; used in place of stage 1 when the log
+        has no ramps.
     substeps : int
         Implicit-Euler steps per 10 ms sample of stage 4 (5 steps as the twin; 2 runs about
         three times faster, at the cost of the friction bias its docstring gives on twin logs).
     """
     stroke = stroke or params.actuator.stroke
     stages, skipped = [], {}
-    V_hi = V_low = Kv = None
+    V_hi, V_low = offsets if offsets is not None else (None, None)
+    Kv = None
     out = params
     if is_ramp_log(log):
         ramp = openloop.fit_ramps(log)
@@ -183,7 +188,7 @@ def identify(
         out = _with_linear(out, out.linear.Kv, V_hi, V_low, cylinder)
         skipped["step"] = skipped["linear"] = skipped["nonlinear"] = "a ramp log: offsets only"
         return PipelineResult(stages, skipped, out)
-    skipped["ramp"] = "no ramps in the log"
+    skipped["ramp"] = "no ramps in the log" + (f"; offsets given: V_hi {V_hi:g} V, V_low {V_low:g} V" if offsets else "")
     try:
         step = steps.fit_steps(log, V_hi, V_low, stroke)
     except LogError as err:
@@ -198,8 +203,11 @@ def identify(
     best = None
     for wn, zeta in LINEAR_STARTS:
         start = _linear_start(out, wn, zeta)
-        if Kv is None:  # nothing measured yet: generic starts, not the prior's values
-            start = _with_linear(start, GENERIC_START["Kv"], GENERIC_START["V_hi"], GENERIC_START["V_low"], cylinder)
+        if Kv is None:  # K_v not measured: generic start; offsets given, else generic (never the prior's)
+            start = _with_linear(
+                start, GENERIC_START["Kv"], V_hi if V_hi is not None else GENERIC_START["V_hi"],
+                V_low if V_low is not None else GENERIC_START["V_low"], cylinder,
+            )
         report = linearfit.fit_linear(log, start, stroke=stroke)
         report.extra["start"] = {"wn": wn, "zeta": zeta, "Kv": start.linear.Kv, "V_hi": start.linear.V_hi, "V_low": start.linear.V_low}
         if best is None or (report.fit_percent or -np.inf) > (best.fit_percent or -np.inf):

@@ -21,7 +21,9 @@ the friction function, so each step's valve voltage is turned into ``u = u_valve
 (extending) or ``u_valve - 5 + V_low`` (retracting). The offsets are given (from ramps), or else
 read off the steps themselves by the definition of section 5.2.2: the valve opening whose
 steady velocity is 2.5 cm/s, found on a straight line through the (opening, velocity) pairs of
-the slowest moving steps of each direction. K_v per step is then ``v / u``; per direction the
+the slowest moving steps of each direction (when the slowest is faster than
+:data:`EXTRAPOLATION_LIMIT` times 2.5 cm/s that is an extrapolation over the valve's rounded
+edge, and the fit says it is not identified). K_v per step is then ``v / u``; per direction the
 report gives the K_v-against-opening line (K_v(u) = a + b u, a least-squares fit of the per-step
 values) evaluated at u = 0.5 V (the thesis's step, ``Kv_ext``/``Kv_ret``), and the pooled mean
 and standard deviation (spread) of the steps; with fewer than three steps or 0.1 V of
@@ -57,6 +59,9 @@ STOP_MARGIN = 0.03
 """Fraction of the stroke next to each end stop excluded from the steady windows."""
 U_STEP = 0.5
 """Control input at which K_v is quoted (the thesis's step), V."""
+EXTRAPOLATION_LIMIT = 2.0
+"""Offsets read off steps whose slowest speed exceeds this many times 2.5 cm/s are extrapolations
+(the opening's edge is rounded): the step fit is then reported as not identified."""
 MIN_U = 0.15
 """Steps with a smaller control input are left out of the K_v-against-opening line, V."""
 
@@ -250,7 +255,7 @@ def fit_steps(
     for s in steps:
         if s.status not in ("steady", "not moving"):
             warnings.append(f"step at t = {s.t0:.2f} s to {s.u_valve:.3f} V skipped: {s.status}")
-    estimates, std = {}, {}
+    estimates, std, problems = {}, {}, []
     offsets = {"ext": V_hi, "ret": V_low}
     sign = {"ext": 1.0, "ret": -1.0}
     name = {"ext": "V_hi", "ret": "V_low"}
@@ -267,6 +272,11 @@ def fit_steps(
                 continue
             estimates[name[d]] = offsets[d]
             std[name[d]] = float("nan")
+            if speed.min() > EXTRAPOLATION_LIMIT * OFFSET_VELOCITY:
+                problems.append(
+                    f"{name[d]} = {offsets[d]:.3f} V is extrapolated from steps no slower than {speed.min():.3f} m/s "
+                    f"(the 2.5 cm/s rule needs a step near it, or ramp offsets): K_v_{d} rests on it"
+                )
         for s in mine:
             s.u = sign[d] * (abs(s.u_valve - rest) - offsets[d])
             s.Kv = abs(s.velocity / s.u) if sign[d] * s.u > 0 else float("nan")
@@ -307,6 +317,7 @@ def fit_steps(
         fit_percent=float(np.mean([s.fit for s in steady])),
         residuals=residual_stats(resid),
         warnings=warnings,
+        problems=problems,
         extra={
             "steps": [s.to_dict() for s in steps],
             "steps_steady": len(steady),
