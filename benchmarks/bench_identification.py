@@ -22,13 +22,13 @@ import plants  # noqa: E402
 
 AUTO_TARGET = 60.0
 """Wall time of the auto pipeline on a 60 s log, s."""
-BUDGET = 30.0
-"""Nonlinear budget used inside the auto pipeline here, s."""
+SUBSTEPS = 2
+"""Implicit-Euler steps per sample of the nonlinear stage here (the pipeline's option)."""
 
 
 def _auto(name: str, log, prior, stroke: float) -> None:
     start = time.perf_counter()
-    result = pipeline.identify(log, prior, stroke=stroke, nonlinear_budget=BUDGET)
+    result = pipeline.identify(log, prior, stroke=stroke, substeps=SUBSTEPS)
     total = time.perf_counter() - start
     stages = ", ".join(
         f"{r.method} {r.solve_time:.1f} s ({r.iterations} it, validation "
@@ -36,8 +36,12 @@ def _auto(name: str, log, prior, stroke: float) -> None:
         for r in result.stages
     )
     verdict = "met" if total < AUTO_TARGET else "NOT met"
+    nl = [r for r in result.stages if r.method == "nonlinear"]
+    within = all(r.solve_time <= r.extra["budget_s"] + 5.0 for r in nl)
+    budgets = ", ".join(f"budget {r.extra['budget_s']:g} s, status {r.status}" for r in nl)
     print(f"auto pipeline on {name}: {total:.1f} s total [{stages}]; identified: {result.identified}; "
-          f"target < {AUTO_TARGET:g} s {verdict}")
+          f"target < {AUTO_TARGET:g} s {verdict}; nonlinear stage within its printed budget "
+          f"({budgets}): {within}")
 
 
 def main() -> None:

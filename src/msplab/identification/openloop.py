@@ -22,7 +22,6 @@ from msplab.models.parameters import Parameters
 from msplab.twin import SAMPLE_TIME
 
 
-
 def steady_velocity(t: np.ndarray, y: np.ndarray, stroke: float = 1.2) -> float:
     """Steady velocity (m/s) of a step: the slope of y over the middle half of the stroke.
 

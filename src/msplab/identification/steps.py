@@ -54,7 +54,8 @@ MIN_STEADY = 0.3
 MIN_TRAVEL = 8
 """Encoder steps a hold must travel to count as moving."""
 STEADY_CHANGE = 0.01
-"""Largest velocity change over a steady window, as a fraction of the velocity (beyond 2 standard errors)."""
+"""Largest spread of the slopes of a steady window's thirds, as a fraction of the velocity
+(beyond two standard errors)."""
 STOP_MARGIN = 0.03
 """Fraction of the stroke next to each end stop excluded from the steady windows."""
 U_STEP = 0.5
@@ -84,6 +85,10 @@ class Step:
         Sample slice of the steady window.
     status : str
         ``"steady"``, ``"not moving"``, ``"not steady"`` or ``"too short"``.
+    fit : float
+        Fit percent of the line over the steady window.
+    residuals : ndarray or None
+        Residuals of that line, m.
     u, Kv : float
         Control input (V) and K_v (m/(V s)), set by :func:`fit_steps`.
     """
