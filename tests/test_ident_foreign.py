@@ -203,8 +203,8 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
-    "on the Stribeck rig the fit runs out of its 300 s budget with F_static on its 500 N bound and the supply "
-    "at 9.8 bar (8.5 true), although its held-out validation is 92 %")))])
+    "on the Stribeck rig the nonlinear fit does not come out identified (seen: budget spent, F_static on its "
+    "500 N bound, supply 9.8 bar against 8.5, held-out validation 92 %)")))])
 def test_auto_nonlinear_on_random_log(name, thesis):
     # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
     # mass and load are given (what a user knows), valve, friction and supply are not.
