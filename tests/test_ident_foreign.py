@@ -1,0 +1,220 @@
+"""Identification on logs of plants msplab did not build (tests/plants.py), against answer keys.
+
+The keys are the thesis's procedures run on each plant's true states (plants.key_offsets:
+constant-valve runs bisected for a mean velocity of 2.5 cm/s; plants.key_kv: steady velocity
+of the +-0.5 V steps through the friction function with those offsets, per volt), never the
+plants' constructor values. Two plants far apart: a 12 kg LuGre rig on 5 bar and a 45 kg
+Stribeck rig on 8.5 bar, with different dead bands, valve laws and strokes.
+"""
+
+import dataclasses
+import functools
+import json
+
+import numpy as np
+import pytest
+
+import plants
+from msplab.cli import main
+from msplab.identification import experiments, nonlinear, openloop, pipeline, steps
+from msplab.identification.fitting import OVER_BUDGET
+from msplab.identification.logs import Log, LogError, write_log
+from msplab.models.linear import linear_model
+from msplab.models.parameters import load_json
+from msplab.platform.controller import make_controller
+
+SPECS = {"small": plants.SMALL, "heavy": plants.HEAVY}
+
+
+def _plant(name):
+    """(a fresh plant with encoder noise, key offsets (V_hi, V_low), key K_v (ext, ret)) of a rig."""
+    return (plants.ForeignPlant(SPECS[name], noise_std=1e-4, seed=1), *_keys(name))
+
+
+@functools.lru_cache(maxsize=None)
+def _keys(name):
+    """Answer keys of a rig: offsets (V_hi, V_low) in V, K_v (ext, ret) in m/(V s)."""
+    plant = plants.ForeignPlant(SPECS[name])
+    offsets = plants.key_offsets(plant)
+    return offsets, plants.key_kv(plant, *offsets)
+
+
+@functools.lru_cache(maxsize=None)
+def _step_log(name):
+    """The step log of the issue (28 steps out and back, held 0.4-1 s, 0.5 s rests)."""
+    spec = SPECS[name]
+    design = experiments.steps(seed=3, stroke=spec.stroke)
+    return experiments.run(design, _plant(name)[0], stroke=spec.stroke, margin=0.1)
+
+
+def test_keys_are_far_apart():
+    # The two plants must not be near each other (nor near the thesis's 0.59/0.78 V, 0.65).
+    keys = {}
+    for name, spec in SPECS.items():
+        plant = plants.ForeignPlant(spec)
+        off = plants.key_offsets(plant)
+        keys[name] = (off, plants.key_kv(plant, *off))
+    assert keys["heavy"][1][0] / keys["small"][1][0] > 1.4
+    assert keys["heavy"][0][1] - keys["small"][0][1] > 0.1
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_ramp_offsets_within_50_mV(name):
+    spec, (V_hi, V_low) = SPECS[name], _keys(name)[0]
+    for direction, x0, key in (("up", 0.1, V_hi), ("down", 0.9, V_low)):
+        design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
+        report = openloop.fit_ramps(experiments.run(design, _plant(name)[0], stroke=spec.stroke))
+        (value,), (std,) = report.estimates.values(), report.std.values()
+        assert value == pytest.approx(key, abs=0.05)
+        # The stick-slip scatter gives the offset an uncertainty of a few tens of mV at most.
+        assert 0 < std < 0.05
+
+
+def test_several_ramps_in_one_log_each_reported():
+    plant = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=2)
+    V_hi, V_low = plants.key_offsets(plant)
+    log = experiments.run(experiments.ramps(amplitude=0.9, stroke=plants.SMALL.stroke), plant, stroke=plants.SMALL.stroke)
+    report = openloop.fit_ramps(log)
+    assert [r["name"] for r in report.extra["ramps"]] == ["V_hi", "V_low"]
+    assert report.extra["ramps"][0]["rate_V_per_s"] == pytest.approx(0.05)
+    assert report.estimates["V_hi"] == pytest.approx(V_hi, abs=0.05)
+    assert report.estimates["V_low"] == pytest.approx(V_low, abs=0.05)
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_gives_every_step(name):
+    offsets = _plant(name)[1]
+    report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
+    table = report.extra["steps"]
+    # 28 designed steps (the end-stop guard may split one into two levels).
+    assert len(table) >= 28
+    assert {s["status"] for s in table} <= {"steady", "not steady", "not moving", "too short"}
+    skipped = [s for s in table if s["status"] in ("not steady", "too short")]
+    assert len(report.warnings) >= len(skipped)
+    for s in skipped:
+        assert any(f"t = {s['t0_s']:.2f} s" in w for w in report.warnings)
+    steady = [s for s in table if s["status"] == "steady"]
+    assert len(steady) >= 8
+    # Each steady step: a K_v of the sign-consistent control input, and a line through its window.
+    for s in steady:
+        assert s["Kv"] > 0 and np.sign(s["u"]) == np.sign(s["u_valve_V"] - 5.0)
+    assert report.fit_percent > 95.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "short steps after a history read K_v 6-9 % low: the chambers' common-mode pressure settles "
+    "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_kv_within_5_percent(name):
+    _, offsets, (kv_ext, kv_ret) = _plant(name)
+    report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
+    assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
+    assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the thesis's 3rd-order linear model holds 78-79 % of the held-out third on the 45 kg Stribeck rig "
+    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"))
+def test_auto_on_heavy_step_log_linear_validates(thesis):
+    result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke)
+    assert result.stages[-1].fit_percent_validation >= 80.0
+
+
+def test_random_valve_log_linear_not_trusted_exit_3(tmp_path, capsys):
+    # The issue's random valve input U(4, 6) V held 0.2-1 s on the LuGre rig: most levels sit in the
+    # dead band, the linear model cannot hold 20 s of held-out data, and the CLI says so.
+    spec = plants.SMALL
+    design = experiments.random_valve(60.0, seed=4, hold=(0.2, 1.0), stroke=spec.stroke)
+    path = tmp_path / "random.csv"
+    write_log(experiments.run(design, _plant("small")[0], stroke=spec.stroke), path)
+    code = main(["identify", str(path), "--method", "linear", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 3
+    assert out["identified"] is False
+    assert any("validation" in r for r in out["reasons"]) and out["fit_percent_validation"] < 50.0
+    assert out["bounds"]["wn"] == [5.0, 200.0]
+
+
+def _ramp_offsets(name):
+    """(V_hi, V_low), V, by fit_ramps from one up and one down ramp log of the rig."""
+    spec, found = SPECS[name], {}
+    for direction, x0 in (("up", 0.1), ("down", 0.9)):
+        design = dataclasses.replace(experiments.ramp(0.05, direction, 24.0, spec.stroke), x0=x0 * spec.stroke)
+        found.update(openloop.fit_ramps(experiments.run(design, _plant(name)[0], stroke=spec.stroke)).estimates)
+    return found["V_hi"], found["V_low"]
+
+
+def test_step_offsets_extrapolated_are_not_trusted(capsys, tmp_path):
+    # The step log alone: its slowest steps run at 0.1 m/s, four times the 2.5 cm/s of the offset
+    # rule, so the offsets it reads off are extrapolations: exit 3 with the reason.
+    path = tmp_path / "steps.csv"
+    write_log(_step_log("small"), path)
+    assert main(["identify", str(path), "--method", "step", "--json"]) == 3
+    out = json.loads(capsys.readouterr().out)
+    assert out["identified"] is False and any("extrapolated" in r for r in out["reasons"])
+
+
+def test_cli_auto_on_step_log_validates_and_saves_params(tmp_path, capsys):
+    # The LuGre rig's step log through `identify --method auto` with the offsets of its ramp logs:
+    # steps, then the linear model started from them, validated on the held-out third; the saved
+    # set designs the SLMC.
+    path = tmp_path / "steps.csv"
+    write_log(_step_log("small"), path)
+    saved = tmp_path / "fitted.json"
+    V_hi, V_low = _ramp_offsets("small")
+    code = main(["identify", str(path), "--method", "auto", "--offsets", str(V_hi), str(V_low),
+                 "--save-params", str(saved), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert [stage["method"] for stage in out["stages"]] == ["step", "linear"]
+    step, linear = out["stages"]
+    assert len(step["steps"]) >= 28
+    assert sum(s["status"] == "steady" for s in step["steps"]) == step["steps_steady"]
+    # Started from the step stage's estimates, not from the prior.
+    assert linear["start"]["Kv"] == pytest.approx(step["Kv"]) and linear["start"]["V_hi"] == pytest.approx(V_hi)
+    assert linear["fit_percent_validation"] >= 80.0
+    assert code == 0 and out["identified"] is True and out["reasons"] == []
+    params = load_json(saved)
+    assert params.control.V_hi == pytest.approx(linear["V_hi"]) and params.cylinders[0].V_low == pytest.approx(linear["V_low"])
+    # The parameter set carries the fit through (5.20)-(5.22) ...
+    model = linear_model(params.linear)
+    assert model.wn == pytest.approx(linear["wn"], rel=1e-9) and model.zeta == pytest.approx(linear["zeta"], rel=1e-9)
+    assert params.linear.Kv == pytest.approx(linear["Kv"])
+    # ... and the SLMC's surface (6.2) is designed from it: c1 = wn^2, c2 = 2 zeta wn.
+    slmc = make_controller("slmc", params)
+    assert slmc.settings.c1 == pytest.approx(linear["wn"] ** 2, rel=1e-9)
+    assert slmc.settings.c2 == pytest.approx(2 * linear["zeta"] * linear["wn"], rel=1e-9)
+
+
+def test_not_a_step_log_says_why():
+    t = np.arange(500) * 0.01
+    u = 5.0 + 0.5 * np.sin(t)
+    log = Log(t=t, u_valve=u[:, None], x=np.full((500, 1), 0.5), source="sine.csv")
+    with pytest.raises(LogError, match=r"sine.csv: not a step log: the valve rests at 5 V in 0\.\d %.*need at least 5 %"):
+        steps.fit_steps(log)
+
+
+def test_nonlinear_stops_at_its_time_budget(thesis):
+    log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), _plant("small")[0], stroke=1.0)
+    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.5)
+    assert report.status == OVER_BUDGET and not report.identified
+    assert any("Time_Budget_Exceeded" in r for r in report.reasons)
+    assert report.solve_time < 30.0
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
+    "on the Stribeck rig the nonlinear fit does not come out identified (seen: budget spent, F_static on its "
+    "500 N bound, supply 9.8 bar against 8.5, held-out validation 92 %)")))])
+def test_auto_nonlinear_on_random_log(name, thesis):
+    # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
+    # mass and load are given (what a user knows), valve, friction and supply are not.
+    spec = SPECS[name]
+    plant, (V_hi, V_low), _ = _plant(name)
+    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
+    result = pipeline.identify(log, plants.user_prior(spec, thesis), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
+    linear, nl = result.stages
+    assert nl.method == "nonlinear" and nl.extra["valve_dead_band_fitted"] and nl.extra["supply"] == "fitted"
+    assert nl.fit_percent_validation >= 90.0
+    assert nl.identified, nl.reasons
+    # The supply pressure is the rig's (5 bar), not the prior's 7 bar.
+    assert nl.estimates["P_supply"] == pytest.approx(spec.supply, rel=0.03)
