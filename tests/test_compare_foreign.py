@@ -10,6 +10,7 @@ plant itself: no controller ever sees the plant's own numbers. Criteria as on th
 
 import dataclasses
 import functools
+
 import numpy as np
 import pytest
 
