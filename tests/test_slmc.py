@@ -192,3 +192,17 @@ def test_register_controller(monkeypatch):
     assert make_controller("closed").settings.V == 1.0
     with pytest.raises(ControllerError, match="'slmc' is already registered"):
         registry.register_controller("slmc", SLMC.from_params)
+
+
+def test_lag_matched_slmc_gives_every_cylinder_the_single_actuators_lag():
+    """phi_i = V c1 K_v (lag - c2/c1) inverts the lag phi/(V c1 K_v) + c2/c1 of the chapter-6
+    design (phi 250): with one K_v and V = 5 V on every cylinder, phi = 250 on all three,
+    where Table 7.1 has 250, 320, 200; the offsets stay Table 7.1's."""
+    params = preset("thesis")
+    for i, table in enumerate(params.cylinders):
+        lag = make_controller("slmc-lag", params, cylinder=i)
+        s = lag.settings
+        assert s.phi / (s.V * s.c1 * params.linear.Kv) + s.c2 / s.c1 == pytest.approx(0.1847, abs=1e-4)
+        assert s.phi == pytest.approx(250.0) and (s.V_hi, s.V_low) == (table.V_hi, table.V_low)
+    with pytest.raises(ControllerError, match="chooses phi itself"):
+        make_controller("slmc-lag", params, cylinder=0, phi=100.0)

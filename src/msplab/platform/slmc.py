@@ -250,9 +250,9 @@ class SLMC:
         loop with the friction function's unit slope). Table 7.1's unequal phi give the three
         cylinders lags of about 205, 260 and 170 ms, which tilt the platform under heave.
         Here the target lag is that of ``params.control`` (chapter 6, phi = 250) and each
-        cylinder's phi is ``V c1 K_v (lag - c2 / c1)``, with its own K_v where its control
-        section carries one (an identified set), else the linear model's. Table 7.1's
-        offsets stay per cylinder.
+        cylinder's phi is ``V_i c1 K_v (lag - c2 / c1)``. A parameter set has one K_v (its
+        linear model), so cylinders with the same switching gain V get the same phi (250 on
+        the thesis set); Table 7.1's offsets stay per cylinder.
 
         Parameters
         ----------
@@ -265,7 +265,7 @@ class SLMC:
         model = linear_model(params.linear)
         c1, c2 = model.wn**2, 2.0 * model.zeta * model.wn
         single = params.control
-        lag = single.phi / (single.V * c1 * getattr(single, "Kv", model.Kv)) + c2 / c1
+        lag = single.phi / (single.V * c1 * model.Kv) + c2 / c1
         control = single if cylinder is None else (
             params.cylinders[cylinder] if isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders) else None
         )
@@ -273,7 +273,7 @@ class SLMC:
             raise ControllerError(
                 f"SLMC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
             )
-        phi = control.V * c1 * getattr(control, "Kv", model.Kv) * (lag - c2 / c1)
+        phi = control.V * c1 * model.Kv * (lag - c2 / c1)
         return cls.from_params(params, cylinder=cylinder, phi=phi, **overrides)
 
     def configure(self, **changes: Any) -> None:
