@@ -38,6 +38,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, replace
 from unittest import mock
 
@@ -88,35 +89,50 @@ class RecordedQP:
     u_prev: float
 
 
-class _Recorder:
-    """A LinearMPC behind the controller protocol that keeps the QP data of every solve."""
+class Recorder:
+    """A LinearMPC behind the controller protocol that keeps, per step, the QP data of the
+    step's solve (if it solved one), the measurement, the control and the step's wall time.
+
+    Attributes
+    ----------
+    qps : list of RecordedQP
+    y, u, step_times : list of float
+        Measured position m, control V (after the step), wall time of ``step`` s.
+    """
 
     def __init__(self, mpc: LinearMPC) -> None:
         self.mpc = mpc
         self.preview = mpc.preview
-        self.qps: list[RecordedQP] = []
+        self.reset()
 
     def reset(self) -> None:
         self.mpc.reset()
-        self.qps = []
+        self.qps: list[RecordedQP] = []
+        self.y: list[float] = []
+        self.u: list[float] = []
+        self.step_times: list[float] = []
 
     def step(self, t, y, r):
         u_prev, solves = self.mpc.u, self.mpc.solves
+        start = time.perf_counter()
         out = self.mpc.step(t, y, r)
+        self.step_times.append(time.perf_counter() - start)
+        self.y.append(float(y))
+        self.u.append(self.mpc.u)
         if self.mpc.solves > solves:
             self.qps.append(RecordedQP(self.mpc.estimate.copy(), np.array(r[: self.preview], float), u_prev))
         return out
 
 
-def record_qps(scenario: str = "sine-1.2", duration: float = 10.0, params=None, **options) -> list[RecordedQP]:
-    """The QPs the MPC (``options`` as :class:`MPCSettings`, no deadline) solved along a closed
-    loop of ``duration`` s of ``scenario`` on the twin of ``params``."""
+def record_run(scenario: str = "sine-1.2", duration: float = 10.0, params=None, **options) -> Recorder:
+    """A closed loop of ``duration`` s of ``scenario`` on the twin of ``params`` with the MPC
+    (``options`` as :class:`MPCSettings`; no deadline), recorded."""
     params = resolve(params)
-    recorder = _Recorder(LinearMPC.from_params(params, **{"deadline": math.inf, **options}))
+    recorder = Recorder(LinearMPC.from_params(params, **{"deadline": math.inf, **options}))
     sc = get_scenario(scenario)
     t = np.arange(int(round(duration / twin.SAMPLE_TIME))) * twin.SAMPLE_TIME
     run(recorder, twin.single(params), sc.reference(t, params))
-    return recorder.qps
+    return recorder
 
 
 def captured_qp(params=None, **options) -> dict:
@@ -275,7 +291,7 @@ def main() -> None:
     args = parser.parse_args()
     options = {} if args.horizon is None else {"horizon": args.horizon}
     load = os.getloadavg()
-    qps = record_qps(args.scenario, args.duration, **options)
+    qps = record_run(args.scenario, args.duration, **options).qps
     qp = captured_qp(**options)
     horizon = qps[0].r.size - 1
     print(f"MPC QP along {args.duration:g} s of {args.scenario}: {len(qps)} QPs, horizon {horizon}, "
