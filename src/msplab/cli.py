@@ -14,7 +14,7 @@ from msplab.commands.common import CliError
 
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
-    "demo", "model", "simulate", "scenario", "compare", "kinematics", "ship", "node", "run", "identify", "experiment",
+    "demo", "model", "simulate", "scenario", "compare", "observe", "kinematics", "ship", "node", "run", "identify", "experiment",
 )
 
 
