@@ -23,6 +23,7 @@ test-heavy: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m heavy
 
 bench: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,bench]'
 	for f in benchmarks/*.py; do $(BIN)/python $$f || exit 1; done
 
 clean:

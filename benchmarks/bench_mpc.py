@@ -176,19 +176,26 @@ def main() -> None:
 
     rec = record_run("sine-1.2", args.duration)
     N = rec.mpc.settings.horizon
-    dm = compare_do_mpc(rec)
     ours = _stats(rec.step_times)
-    theirs = _stats(dm["times"])
-    ratio_med, ratio_p99 = theirs[0] / ours[0], theirs[1] / ours[1]
     print(f"(a) sine-1.2, {len(rec.qps)} samples, horizon {N}:")
-    print(f"    do-mpc make_step (IPOPT):      median {theirs[0]:9.1f} us   p99 {theirs[1]:9.1f} us")
-    print(f"    msplab LinearMPC.step (daqp):  median {ours[0]:9.1f} us   p99 {ours[1]:9.1f} us")
-    print(f"    ratio do-mpc / msplab:         median {ratio_med:9.1f} x    p99 {ratio_p99:9.1f} x   "
-          f"(target >= 20x on the median: {_verdict(ratio_med >= 20)})")
-    worst = float(np.max(dm["diffs"])) if dm["diffs"].size else math.nan
-    print(f"    first control |u(do-mpc) - u(msplab)|: max {worst:.2e} V over {dm['diffs'].size} samples "
-          f"(tolerance {AGREEMENT:g} V: {'agree' if worst <= AGREEMENT else 'DISAGREE'}); "
-          f"{dm['binding']} samples with the stroke slack active or a failed QP not compared")
+    try:
+        dm = compare_do_mpc(rec)
+    except ImportError as err:
+        dm = None
+        print(f"    do-mpc NOT measured: {err} (pip install -e '.[bench]')")
+    if dm is not None:
+        theirs = _stats(dm["times"])
+        ratio_med, ratio_p99 = theirs[0] / ours[0], theirs[1] / ours[1]
+        print(f"    do-mpc make_step (IPOPT):      median {theirs[0]:9.1f} us   p99 {theirs[1]:9.1f} us")
+    print(f"    msplab LinearMPC.step (daqp):  median {ours[0]:9.1f} us   p99 {ours[1]:9.1f} us   "
+          f"(its QP solve: median {_stats(rec.mpc.solve_times)[0]:.1f} us)")
+    if dm is not None:
+        print(f"    ratio do-mpc / msplab:         median {ratio_med:9.1f} x    p99 {ratio_p99:9.1f} x   "
+              f"(target >= 20x on the median: {_verdict(ratio_med >= 20)})")
+        worst = float(np.max(dm["diffs"])) if dm["diffs"].size else math.nan
+        print(f"    first control |u(do-mpc) - u(msplab)|: max {worst:.2e} V over {dm['diffs'].size} samples "
+              f"(tolerance {AGREEMENT:g} V: {'agree' if worst <= AGREEMENT else 'DISAGREE'}); "
+              f"{dm['binding']} samples with the stroke slack active or a failed QP not compared")
 
     fp, cs = ekf_times(rec)
     med, p99 = _stats(fp)
