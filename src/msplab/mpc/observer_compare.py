@@ -234,9 +234,11 @@ def compare_observers(
     warnings = []
     gap = float(np.max(np.abs(z_filterpy[start:, 1] - z[start:, 1])))
     if not gap <= EKF_AGREEMENT:
+        filterpy_rms = metrics.rms(z_filterpy[start:, 1] - truth["velocity"][start:]) * 1e3
         warnings.append(
             f"EKF.step (filterpy, what the MPC runs) differs from the observer's equations "
-            f"(EKF.step_function) by up to {gap * 1e3:.1f} mm/s in velocity; the scores are the equations'"
+            f"(EKF.step_function) by up to {gap * 1e3:.1f} mm/s in velocity (its RMS velocity error against the "
+            f"twin is {filterpy_rms:.1f} mm/s); the scores are the equations'"
         )
     v, a = slmc_chain(y, params)
     estimates = {"ekf": {"velocity": z[:, 1], "acceleration": z[:, 2]}, "slmc": {"velocity": v, "acceleration": a}}
