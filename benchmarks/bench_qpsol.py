@@ -70,7 +70,7 @@ EXTRA_PLUGINS = {
 }
 """Plugins outside :data:`SOLVERS`, with the options that keep them quiet."""
 
-LINK_LIBRARIES = {"daqp": ["-ldaqpstat"], "osqp": ["-losqpstatic"], "superscs": ["-lsuperscs"]}
+LINK_LIBRARIES = {"daqp": ["-ldaqpstat"], "osqp": ["-losqpstatic"]}
 """Static libraries (in the casadi package) the generated C of a plugin links against."""
 
 BUDGET = 30.0
@@ -168,8 +168,9 @@ def c_stdout_silenced():
 
 
 def _iterations(stats: dict) -> int | None:
+    """Iterations of the last solve, where the plugin reports them (qpsol's ``iter_count`` is -1 otherwise)."""
     for key in ("iter_count", "qp_iteration_count"):
-        if stats.get(key, -1) >= 0 and (key != "iter_count" or stats[key] > 0 or "qp_iteration_count" not in stats):
+        if stats.get(key, -1) >= 0:
             return int(stats[key])
     return None
 
