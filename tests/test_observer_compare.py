@@ -38,7 +38,7 @@ def sine():
     return compare_observers("sine-1.2", "slmc", duration=15.0)
 
 
-def test_chain_is_the_slmcs_own_filters(sine):
+def test_chain_is_the_slmcs_own_filters():
     y = 0.6 + np.round(0.3 * np.sin(1.2 * np.arange(500) * SAMPLE_TIME) / ENCODER_STEP) * ENCODER_STEP
     slmc = SLMC.from_params(None)
     seen = []
