@@ -40,7 +40,6 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
-from unittest import mock
 
 import casadi as ca
 import numpy as np
@@ -136,21 +135,8 @@ def record_run(scenario: str = "sine-1.2", duration: float = 10.0, params=None, 
 
 
 def captured_qp(params=None, **options) -> dict:
-    """The QP dict (``x``, ``p``, ``f``, ``g``) ``build_problem`` hands to ``casadi.qpsol``.
-
-    ``build_problem`` keeps the dict to itself; it is caught on its way to ``qpsol`` so
-    that the other plugins solve exactly the MPC's expressions.
-    """
-    seen: dict = {}
-    real = ca.qpsol
-
-    def catch(name, plugin, qp, opts):
-        seen.update(qp)
-        return real(name, plugin, qp, opts)
-
-    with mock.patch.object(ca, "qpsol", catch):
-        LinearMPC.from_params(params, fallback="closed", **options)
-    return seen
+    """The QP dict (``x``, ``p``, ``f``, ``g``) the MPC hands to ``casadi.qpsol``."""
+    return LinearMPC.from_params(params, fallback="closed", **options).problem.qp
 
 
 @contextlib.contextmanager

@@ -53,7 +53,6 @@ def _text(summary: dict) -> str:
             lines.append(f"  {name:<9}{q:<14}{s['lag_ms']:8.1f}{s['rms']:10.3f}{s['rms_aligned']:10.3f}"
                          f"{s['rms_noise']:10.3f}  {unit}")
     lines.append(f"  noise: RMS of the error above {summary['noise_cutoff_hz']:g} Hz; lag > 0: estimate late")
-    lines += [f"  WARNING: {w}" for w in summary["warnings"]]
     return "\n".join(lines)
 
 

@@ -67,8 +67,10 @@ from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_
 from msplab.platform.controller import ControllerError
 from msplab.platform.slmc import SLMC
 
-SOLVERS = ("daqp", "qrqp", "qpoases", "osqp", "proxqp", "highs")
-"""``casadi.qpsol`` plugins the MPC accepts (those this CasADi ships that solve it)."""
+SOLVERS = ("daqp", "qrqp", "qpoases", "proxqp", "highs")
+"""``casadi.qpsol`` plugins the MPC accepts: those this CasADi ships that solve its QP to the
+active-set answer (``benchmarks/bench_qpsol.py``; osqp at its default tolerances missed daqp's
+first control by up to 1.3 V, hpipm needs the states among the variables)."""
 FALLBACKS = ("slmc", "closed")
 """What a failed or late solve falls back to."""
 FALLBACK_REASONS = ("solver", "deadline")
@@ -156,7 +158,6 @@ def _solver_options(settings: MPCSettings) -> dict[str, Any]:
     plugin = {
         "qrqp": {"print_iter": False, "print_header": False, "print_info": False, "max_iter": n},
         "qpoases": {"printLevel": "none", "nWSR": n},
-        "osqp": {"osqp": {"verbose": False, "max_iter": 50 * n}},
         "daqp": {"daqp": {"iter_limit": n}},
         "proxqp": {"proxqp": {"max_iter": n}},
         "highs": {"highs": {"output_flag": False}},
@@ -171,7 +172,10 @@ class MPCProblem:
     Attributes
     ----------
     solver : casadi.Function
-        ``casadi.qpsol`` over ``U`` (N,) with parameter ``p = (z[4], r[1..N], u_prev)``.
+        ``casadi.qpsol`` over ``(U, e)`` (N + 1,) with parameter ``p = (z[4], r[1..N], u_prev)``.
+    qp : dict
+        The QP's expressions as handed to ``casadi.qpsol`` (``x``, ``p``, ``f``, ``g``), so
+        that other solvers can be given exactly the same problem.
     lbx, ubx : ndarray, shape (N,)
         Control bounds, V.
     lbg, ubg : ndarray
@@ -180,6 +184,7 @@ class MPCProblem:
     """
 
     solver: ca.Function
+    qp: dict
     lbx: np.ndarray
     ubx: np.ndarray
     lbg: np.ndarray
@@ -236,7 +241,7 @@ def build_problem(
     solver = ca.qpsol("mpc_qp", settings.solver, qp, _solver_options(settings))
     lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
     ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
-    return MPCProblem(solver, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
+    return MPCProblem(solver, qp, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
 
 
 class LinearMPC:

@@ -4,12 +4,8 @@ A single-actuator scenario runs closed loop on the nonlinear twin (:func:`run_sc
 any controller in the loop). The same encoder readings then go to
 
 - the EKF of :mod:`msplab.mpc.observer` on the design parameter set's linear model, with
-  the MPC's tuning by default, run through :meth:`~msplab.mpc.observer.EKF.step_function`
-  (its predict and update equations); :meth:`~msplab.mpc.observer.EKF.step` (filterpy)
-  runs beside it and the summary warns when the two differ (when written, they do:
-  ``step`` hands filterpy a measurement of shape (1,), and filterpy's
-  ``x + K @ y`` then broadcasts the (4, 1) state to (4, 4), so every state gets the
-  position's correction); its input is the control ``u`` recovered from the logged
+  the MPC's tuning by default, run through :meth:`~msplab.mpc.observer.EKF.step` (filterpy,
+  what the MPC runs); its input is the control ``u`` recovered from the logged
   valve commands through the inverse of the friction function (fig. 5.10), held over the
   sample before, as the MPC feeds it;
 - the SLMC's two Tustin stages (:func:`msplab.platform.slmc.derivative_filter` at the
@@ -66,9 +62,6 @@ NOISE_CUTOFF = 3.0
 (2 rad/s, 0.32 Hz), below the SLMC filters' 8 and 16 Hz."""
 REPLAY_TOLERANCE = 1.0e-9
 """Largest |x_replay - x_loop| accepted, m."""
-EKF_AGREEMENT = 1.0e-3
-"""Largest velocity difference between :meth:`EKF.step` and :meth:`EKF.step_function`
-accepted without a warning, m/s (their initial covariances differ for one sample)."""
 QUANTITIES = {"velocity": ("mm/s", 1e3), "acceleration": ("m/s^2", 1.0)}
 """Estimated quantities: unit of the scores and its factor from SI."""
 OBSERVERS = ("ekf", "slmc")
@@ -149,27 +142,12 @@ def slmc_chain(y: np.ndarray, params: Parameters) -> tuple[np.ndarray, np.ndarra
     return v, signal.lfilter([c0, c1], [1.0, d1], v)
 
 
-def ekf_estimates(y: np.ndarray, u: np.ndarray, params: Parameters, tuning: ObserverTuning) -> tuple[np.ndarray, np.ndarray]:
-    """EKF estimates over readings ``y`` (m), with ``u[k]`` (V) held after sample k.
-
-    Returns
-    -------
-    (equations, filterpy) : ndarray of shape (N, 4) each
-        The filter run through :meth:`EKF.step_function` (the predict and update of the
-        observer's equations, one CasADi call per sample, from rest at the first reading
-        with the EKF's initial covariance), and through :meth:`EKF.step` (filterpy), which
-        the MPC runs. They should agree; :func:`compare_observers` warns when they do not.
-    """
+def ekf_estimates(y: np.ndarray, u: np.ndarray, params: Parameters, tuning: ObserverTuning) -> np.ndarray:
+    """EKF estimates (N, 4) over readings ``y`` (m), with ``u[k]`` (V) held after sample k:
+    :meth:`EKF.step` from rest at the first reading, as the MPC runs it."""
     ekf = EKF(linear_observer_model(linear_model(params.linear), tuning))
-    step = ekf.step_function()
     held = np.concatenate([[0.0], u[:-1]])
-    z, P = np.array([y[0], 0.0, 0.0, 0.0]), ekf.P0
-    equations = [z]
-    for k in range(1, y.size):
-        z, P = step(z, P, held[k], y[k])
-        equations.append(np.asarray(z, float).ravel())
-    filterpy = np.array([ekf.step(y[k], held[k]) for k in range(y.size)])
-    return np.array(equations), filterpy
+    return np.array([ekf.step(y[k], held[k]) for k in range(y.size)])
 
 
 def compare_observers(
@@ -230,16 +208,7 @@ def compare_observers(
     truth = {"velocity": replay.xdot[:-1, 0]}
     truth["acceleration"] = np.gradient(truth["velocity"], DT)
     u = to_control(u_valve, params.control.V_hi, params.control.V_low)
-    z, z_filterpy = ekf_estimates(y, u, params, tuning)
-    warnings = []
-    gap = float(np.max(np.abs(z_filterpy[start:, 1] - z[start:, 1])))
-    if not gap <= EKF_AGREEMENT:
-        filterpy_rms = metrics.rms(z_filterpy[start:, 1] - truth["velocity"][start:]) * 1e3
-        warnings.append(
-            f"EKF.step (filterpy, what the MPC runs) differs from the observer's equations "
-            f"(EKF.step_function) by up to {gap * 1e3:.1f} mm/s in velocity (its RMS velocity error against the "
-            f"twin is {filterpy_rms:.1f} mm/s); the scores are the equations'"
-        )
+    z = ekf_estimates(y, u, params, tuning)
     v, a = slmc_chain(y, params)
     estimates = {"ekf": {"velocity": z[:, 1], "acceleration": z[:, 2]}, "slmc": {"velocity": v, "acceleration": a}}
     scores = {
@@ -261,7 +230,6 @@ def compare_observers(
         "ekf_tuning": asdict(tuning),
         "observers": scores,
         "tracking": run.summary["axes"]["x"],
-        "warnings": warnings,
     }
     return ObserverComparison(summary, loop.t, truth, estimates, start)
 
