@@ -57,6 +57,7 @@ EXTRA_PLUGINS = {
     "hpipm": {},
     "piqp": {},
     "ipqp": {"print_iter": False, "print_header": False, "print_info": False},
+    "osqp": {"osqp": {"verbose": False}},
     "fatrop": {"fatrop": {"print_level": 0}},
     "superscs": {"superscs": {"verbose": 0}},
     "nlpsol": {"nlpsol": "ipopt", "nlpsol_options": {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}},
