@@ -164,6 +164,18 @@ def _scalar(value: Any, what: str, t: float) -> float:
     return value
 
 
+def sample_inputs(t: float, y: Any, r: Any) -> tuple[float, float]:
+    """The checked ``(y, r[0])`` (m) of one SLMC sample (:meth:`SLMC.step` for the arguments).
+
+    Raises
+    ------
+    ControllerError
+        If ``y`` or ``r[0]`` is not one finite value (the message names which, and ``t``).
+    """
+    y = _scalar(y, "measured position y", t)
+    return y, _scalar(r if isinstance(r, (float, int)) else r[0], "reference r[0]", t)
+
+
 class SLMC:
     """Sliding-mode position controller of one actuator (module docstring for the law).
 
@@ -291,8 +303,7 @@ class SLMC:
         ControllerError
             If ``y`` or ``r[0]`` is not finite (the state is left unchanged).
         """
-        y = _scalar(y, "measured position y", t)
-        x_ref = _scalar(r if isinstance(r, (float, int)) else r[0], "reference r[0]", t)
+        y, x_ref = sample_inputs(t, y, r)
         s = self.settings
         if not self._started:
             self._started = True
