@@ -36,10 +36,12 @@ from dataclasses import asdict, fields
 import casadi as ca
 import numpy as np
 
-from msplab.codegen.package import Package, write_package
+from msplab import twin
+from msplab.codegen.package import Package, run_program, write_package
 from msplab.models.friction_function import valve_expr
-from msplab.models.parameters import VALVE_CLOSED
-from msplab.platform.slmc import SLMCSettings, derivative_filter
+from msplab.models.parameters import VALVE_CLOSED, Parameters, resolve
+from msplab.platform.loop import run
+from msplab.platform.slmc import SLMC, SLMCSettings, derivative_filter
 
 GAINS = ("c1", "c2", "phi", "V", "V_hi", "V_low")
 """Entries of the ``gains`` input: :class:`SLMCSettings` fields that stay tunable at run time."""
@@ -47,6 +49,9 @@ STATE = ("y_prev", "v", "a", "r_prev", "same", "started")
 """Entries of the ``state`` input and the ``state_next`` output (module docstring)."""
 NAME = "slmc_step"
 """Name of the Function and of its C symbol."""
+TOLERANCE = {"double": 1e-9, "float": 1e-3}
+"""Largest accepted |u_valve(C) - u_valve(Python)| along a closed-loop run, V, per precision
+(issue 9: equal to 1e-9 in double, within 1e-3 V in float)."""
 
 
 def compiled_settings(settings: SLMCSettings) -> dict:
@@ -137,4 +142,40 @@ def write_slmc_package(settings: SLMCSettings, out, precision: str = "double") -
     )
 
 
-__all__ = ["GAINS", "NAME", "STATE", "compiled_settings", "gains", "initial_state", "slmc_function", "write_slmc_package"]
+def check_reference(params: Parameters, duration: float) -> np.ndarray:
+    """Reference of :func:`check_package`, m, shape (N,): a 0.3 m sine at 1.2 rad/s about
+    mid-stroke for the first half (the valve saturates at the turns), then held (reference
+    monitoring closes the valve)."""
+    t = np.arange(int(round(duration / twin.SAMPLE_TIME))) * twin.SAMPLE_TIME
+    mid = 0.5 * params.actuator.stroke
+    r = mid + 0.3 * np.sin(1.2 * t)
+    r[t >= 0.5 * duration] = r[t < 0.5 * duration][-1]
+    return r
+
+
+def check_package(package: Package, settings: SLMCSettings, params: Parameters | str | None = None,
+                  duration: float = 20.0) -> dict:
+    """Replay a closed loop of the Python SLMC on the twin through the built example loop.
+
+    The Python :class:`~msplab.platform.slmc.SLMC` with ``settings`` closes the loop on the
+    single-actuator twin of ``params`` along :func:`check_reference`; its measured
+    positions and references are piped through the package's program, whose valve
+    voltages must equal the Python ones within :data:`TOLERANCE`.
+
+    Returns
+    -------
+    dict
+        ``samples``, ``max_abs_du`` (V), ``tolerance`` (V), ``passed`` and the program's
+        ``timing`` (ns per call).
+    """
+    params = resolve(params)
+    reference = check_reference(params, duration)
+    loop = run(SLMC(settings), twin.single(params), reference)
+    outputs, timing = run_program(package, np.column_stack([loop.y[:, 0], reference]))
+    du = float(np.max(np.abs(outputs[:, 0] - loop.u_valve[:, 0])))
+    tolerance = TOLERANCE[package.precision]
+    return {"samples": len(reference), "max_abs_du": du, "tolerance": tolerance, "passed": du <= tolerance,
+            "timing": timing}
+
+
+__all__ = ["GAINS", "NAME", "STATE", "TOLERANCE", "check_package", "check_reference", "compiled_settings", "gains", "initial_state", "slmc_function", "write_slmc_package"]

@@ -2,7 +2,8 @@
 
 Run it behind a serial link as the rig's master node would sit behind the PC's RS-232 or
 Bluetooth link (``--interface serial --channel /dev/pts/N``), or on any other python-can
-bus. It prints ``ready`` on stderr once the bus is open, serves until SIGTERM, SIGINT or
+bus; ``--onboard DIR`` makes its reference mode run a generated SLMC (compiled C) instead of
+the Python one. It prints ``ready`` on stderr once the bus is open, serves until SIGTERM, SIGINT or
 ``--duration``, then prints a summary (``--json``: one object).
 """
 
@@ -54,6 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--x0", type=float, default=0.6, help="initial piston positions, m (default 0.6)")
     parser.add_argument("--duration", type=finite_positive, help="serve this long, s (default: until stopped)")
     parser.add_argument("--can-log", metavar="FILE", help="CAN log of the node's side (.asc, .blf)")
+    parser.add_argument("--onboard", metavar="DIR",
+                        help="reference mode runs this built generated SLMC (msplab codegen slmc --build) "
+                             "instead of the Python SLMC")
     add_params_options(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.set_defaults(func=_node)
@@ -61,13 +65,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _node(args: argparse.Namespace) -> int:
     config = bus_config_from_args(args)
-    rig = TwinRig(params_from_args(args), args.cylinders, silent=args.silent, x0=args.x0)
+    rig = TwinRig(params_from_args(args), args.cylinders, silent=args.silent, x0=args.x0, onboard=args.onboard)
     try:
         node = TwinNode(config, rig, clock=args.clock, can_log=args.can_log)
     except HardwareError as err:
         raise CliError(str(err)) from None
     previous = signal.signal(signal.SIGTERM, lambda *_: node.request_stop())
-    print(f"ready: twin node on {config.interface} {config.channel} ({args.clock}), nodes {list(rig.present)}",
+    controller = f"generated SLMC from {args.onboard}" if args.onboard else "Python SLMC"
+    print(f"ready: twin node on {config.interface} {config.channel} ({args.clock}), nodes {list(rig.present)}, "
+          f"onboard {controller}",
           file=sys.stderr, flush=True)
     try:
         node.serve(args.duration)
@@ -77,6 +83,7 @@ def _node(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
         node.stop()
     counters = {f"node{n.node}": dict(n.counters) for n in rig.nodes}
-    result = {"samples": rig.tick + 1, "present": list(rig.present), "rig": dict(rig.counters), **counters}
+    result = {"samples": rig.tick + 1, "present": list(rig.present), "onboard": args.onboard or "python",
+              "rig": dict(rig.counters), **counters}
     emit(args, result, f"twin node served {rig.tick + 1} samples; nodes {list(rig.present)}; {result}")
     return 0

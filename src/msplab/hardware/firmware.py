@@ -42,7 +42,9 @@ Rules
 - Emergency stop: every valve closed, latched until the node is armed again.
 - Reference mode: the onboard controller is the thesis's SLMC
   (:class:`msplab.platform.slmc.SLMC`, Table 7.1 values per cylinder, with its reference
-  monitoring of 6.4); control-variable updates reconfigure it.
+  monitoring of 6.4), or the same law compiled from generated C
+  (:class:`msplab.codegen.GeneratedSLMC`, ``TwinRig(..., onboard=DIR)``), as the thesis's
+  nodes ran it; control-variable updates reconfigure it.
 - An encoder reading that jumps more than :data:`MAX_SPEED` times T is not fed to the
   onboard controller (:class:`GlitchGuard`).
 """
@@ -52,11 +54,13 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
 from msplab import twin as twin_module
+from msplab.codegen import GeneratedSLMC
 from msplab.hardware.protocol import (
     FIRMWARE_VERSION,
     MASTER,
@@ -171,8 +175,9 @@ class NodeFirmware:
     ----------
     node : int
         Node id (cylinder number).
-    controller : SLMC
-        The onboard position controller used in reference mode.
+    controller : SLMC or GeneratedSLMC
+        The onboard position controller used in reference mode (``configure`` takes the
+        control variables of a ``ControlUpdate``).
     V_hi, V_low : float
         The cylinder's valve offsets, V (for the jog voltage).
 
@@ -184,7 +189,7 @@ class NodeFirmware:
         ``ignored`` (PC updates dropped in lock-down, estop or disarmed).
     """
 
-    def __init__(self, node: int, controller: SLMC, V_hi: float, V_low: float) -> None:
+    def __init__(self, node: int, controller: SLMC | GeneratedSLMC, V_hi: float, V_low: float) -> None:
         self.node = node
         self.controller = controller
         self.V_hi, self.V_low = V_hi, V_low
@@ -422,6 +427,10 @@ class TwinRig:
         Encoder faults to inject.
     x0 : float or sequence of float
         Initial positions at rest, m.
+    onboard : str, Path or None
+        Directory of a built double-precision generated SLMC (``msplab codegen slmc --out
+        DIR --build``): every node's reference-mode controller is that compiled C with its
+        cylinder's gains. None: the Python SLMC.
     **twin_options
         Passed to :func:`msplab.twin.platform` / :func:`msplab.twin.single`.
 
@@ -443,6 +452,7 @@ class TwinRig:
         silent: Sequence[int] = (),
         glitches: Sequence[EncoderGlitch] = (),
         x0: float | Sequence[float] = 0.6,
+        onboard: str | Path | None = None,
         **twin_options,
     ) -> None:
         params = resolve(params)
@@ -458,6 +468,8 @@ class TwinRig:
         for i in range(cylinders):
             control = params.cylinders[i] if cylinders == 3 else params.control
             slmc = SLMC.from_params(params, cylinder=i if cylinders == 3 else None)
+            if onboard is not None:
+                slmc = GeneratedSLMC.from_package(onboard, slmc.settings)
             self.nodes.append(NodeFirmware(NODES[i], slmc, control.V_hi, control.V_low))
         self.glitches = tuple(glitches)
         self.counters: Counter = Counter()
