@@ -6,6 +6,10 @@ generated package loaded with :func:`casadi.external` (:meth:`GeneratedSLMC.from
 as a node runs it on board. It keeps the controller's state and gains between calls, checks
 its inputs as :class:`~msplab.platform.slmc.SLMC` does, and can be reconfigured over the
 bus in the tunable gains only (:data:`~msplab.codegen.slmc.GAINS`).
+
+The Function is evaluated through :meth:`casadi.Function.buffer` on numpy arrays bound once
+(about 1 us a call, against 30-80 us for a ``Function.__call__`` that converts its
+arguments each time).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from msplab.codegen.package import CodegenError, load_function, read_package
-from msplab.codegen.slmc import GAINS, compiled_settings, gains, initial_state
+from msplab.codegen.slmc import GAINS, STATE, compiled_settings, gains, initial_state
 from msplab.platform.controller import ControllerError
 from msplab.platform.slmc import SLMCSettings, sample_inputs
 
@@ -50,7 +54,14 @@ class GeneratedSLMC:
     def __init__(self, function: ca.Function, settings: SLMCSettings) -> None:
         self.function = function
         self.settings = settings
-        self._gains = gains(settings)
+        self._y, self._r0 = np.zeros(1), np.zeros(1)
+        self._state, self._gains = initial_state(), gains(settings)
+        self._u_valve, self._state_next, self._u, self._sigma = np.zeros(1), np.zeros(len(STATE)), np.zeros(1), np.zeros(1)
+        self._buffer, self._eval = function.buffer()
+        for k, array in enumerate((self._y, self._r0, self._state, self._gains)):
+            self._buffer.set_arg(k, memoryview(array))
+        for k, array in enumerate((self._u_valve, self._state_next, self._u, self._sigma)):
+            self._buffer.set_res(k, memoryview(array))
         self.reset()
 
     @classmethod
@@ -85,7 +96,7 @@ class GeneratedSLMC:
 
     def reset(self) -> None:
         """Forget the filter states and the reference-monitoring counter."""
-        self._state = initial_state()
+        self._state[:] = initial_state()
         self.velocity = self.acceleration = self.sigma = self.u = 0.0
 
     def configure(self, **changes: Any) -> None:
@@ -102,7 +113,7 @@ class GeneratedSLMC:
                 f"generated SLMC: {fixed} are compiled in; only {list(GAINS)} can change (regenerate for others)"
             )
         self.settings = replace(self.settings, **changes)
-        self._gains = gains(self.settings)
+        self._gains[:] = gains(self.settings)
 
     def step(self, t: float, y: Any, r: Any) -> float:
         """One sample: valve voltage (V, [0, 10]) for position ``y`` (m) and preview ``r`` (m).
@@ -112,9 +123,9 @@ class GeneratedSLMC:
         ControllerError
             If ``y`` or ``r[0]`` is not finite (the state is left unchanged).
         """
-        y, r0 = sample_inputs(t, y, r)
-        u_valve, state, u, sigma = self.function(y, r0, self._state, self._gains)
-        self._state = np.asarray(state, float).reshape(-1)
+        self._y[0], self._r0[0] = sample_inputs(t, y, r)
+        self._eval()
+        self._state[:] = self._state_next
         self.velocity, self.acceleration = float(self._state[1]), float(self._state[2])
-        self.u, self.sigma = float(u), float(sigma)
-        return float(u_valve)
+        self.u, self.sigma = float(self._u[0]), float(self._sigma[0])
+        return float(self._u_valve[0])
