@@ -18,8 +18,9 @@ behind the PC's serial link; ``virtual`` runs it in a thread of this process on 
 bus. Printed per run: the nodes' timing violations (a broadcast with no PC update since the
 last; in buffered reference mode, a sample with no reference in the buffer) and watchdog
 trips, the PC loop's period (median, p99 and max of |period - 10 ms|) and overruns, positions
-missing at the PC, and the RMS tracking error of the strokes (reference shifted by the
-buffer in onboard mode), mm.
+missing at the PC, and the RMS tracking error of the strokes, mm (against the reference row
+the controller was tracking: the PC's sample in pc-loop mode, the row the buffered stream made
+due at the position's node sample in onboard mode).
 
     .venv/bin/python benchmarks/bench_onboard_timing.py                 # 20 s per run
     .venv/bin/python benchmarks/bench_onboard_timing.py --duration 60 --link virtual
@@ -114,15 +115,17 @@ def one_run(mode: str, link: str, onboard: Path, reference: np.ndarray) -> dict:
     nodes = counters()
     period = np.diff(log.wall) * 1e3
     dev = np.abs(period - 10.0)
-    shift = int(round(BUFFER / 0.01)) if mode == "onboard" else 0
-    y, r = log.y[shift:], log.r[: len(log.r) - shift]
-    ok = log.fresh[shift:].all(axis=1) & np.isfinite(y).all(axis=1)
+    # reference row each position belongs to: the PC's sample in pc-loop mode; in onboard mode
+    # the row the buffered stream made due at the position's node sample
+    row = log.tick - log.tick[0] - int(round(BUFFER / 0.01)) if mode == "onboard" else np.arange(len(log.tick))
+    ok = (row >= 0) & (row < len(reference)) & log.fresh.all(axis=1)
+    y, r = log.y[ok], reference[row[ok]]
     return {
         "violations": sum(n.get("timing_violations", 0) for n in nodes),
         "trips": sum(n.get("watchdog_trips", 0) for n in nodes),
         "median": float(np.median(period)), "p99": float(np.percentile(dev, 99)), "max": float(dev.max()),
         "overruns": int(log.faults.get("overruns", 0)), "missing": int((~log.fresh).sum()),
-        "rms_mm": float(np.sqrt(np.mean((y[ok] - r[ok]) ** 2)) * 1e3),
+        "rms_mm": float(np.sqrt(np.mean((y - r) ** 2)) * 1e3),
     }
 
 

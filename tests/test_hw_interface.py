@@ -151,3 +151,36 @@ def test_startup_identification_through_the_interface():
     assert fitted.cylinders[1].V_low == pytest.approx(0.55, abs=0.05)
     assert results[0].linear.fit_percent > 90.0
     assert plant.stale == 0
+
+
+def _stalled_stream(catch_up: bool):
+    """40 samples of buffered references; the PC writes nothing in samples 10-14."""
+    interface = TwinPlatform("thesis", mode="reference", buffer=0.1)
+    interface.activate()
+    rows = 0.6 + 0.001 * np.arange(60)[:, None] * np.ones(3)
+    sent = 0
+    for k in range(40):
+        interface.read()
+        if 10 <= k < 15:
+            continue
+        count = 1 + (interface.reference_backlog() if catch_up else 0)
+        interface.write(Command(reference=rows[sent : sent + count]))
+        sent += count
+    return interface, sent
+
+
+def test_buffered_stream_fills_the_gap_a_stalled_pc_left():
+    # The reference buffer holds a reference for every node sample (4.1.1): after the PC
+    # missed 5 samples, its next write carries the 5 rows the stream lacks, each for the
+    # sample after the one before, and the nodes never run short.
+    interface, sent = _stalled_stream(catch_up=True)
+    node = interface.rig.nodes[0]
+    assert sent == 40 and node.counters["timing_violations"] == 0 and node.counters["watchdog_trips"] == 0
+    assert interface.reference_backlog() == 0  # the buffer is full again
+    due = sorted(node._buffer)
+    assert due == list(range(due[0], due[0] + len(due)))  # no hole in what is still buffered
+    last = interface.rig.history.arrays()["last_command"][:, 0]
+    assert np.all(last[10:] == np.arange(10, len(last)))  # from the first due sample on, one every sample
+    # one row per write instead: the buffer stays 5 samples short for good (the next stall eats into it)
+    interface, _ = _stalled_stream(catch_up=False)
+    assert interface.reference_backlog() == 5

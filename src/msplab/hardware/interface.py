@@ -217,6 +217,11 @@ class PlatformInterface(abc.ABC):
     def write(self, command: Command) -> None:
         """Send one sample's command; :class:`CommandError` before anything is sent if it is bad."""
 
+    def reference_backlog(self) -> int:
+        """Buffered reference mode: samples of the stream the nodes' buffer lacks beyond the next
+        row (a PC that fell behind writes this many more rows now); 0 otherwise."""
+        return 0
+
     @abc.abstractmethod
     def emergency_stop(self) -> None:
         """Close every valve now and latch the nodes until re-armed."""
@@ -273,9 +278,11 @@ class FramePlatform(PlatformInterface):
         (the nodes' onboard SLMC tracks the references the PC sends).
     buffer : float
         Reference buffer, s (0 off; the thesis's Bluetooth link needs 0.5 s). Only in
-        reference mode: each reference is tagged for the node's sample this far ahead
-        of the PC's, so the platform runs the reference ``buffer`` late and link jitter
-        below ``buffer`` costs nothing.
+        reference mode: the references form one stream, the first tagged for the node's
+        sample this far ahead of the PC's and each later one for the sample after the
+        one before, so the platform runs the reference ``buffer`` late and link jitter
+        or a stalled PC below ``buffer`` costs nothing (the PC catches up by writing
+        :meth:`reference_backlog` extra rows).
     """
 
     def __init__(
@@ -305,6 +312,7 @@ class FramePlatform(PlatformInterface):
         self._latest: dict[int, tuple[int, float, NodeStatus]] = {}
         self._tick = -1
         self._sync: tuple[int, float] | None = None
+        self._stream_due: int | None = None
 
     def _next_seq(self, key: str) -> int:
         seq = self._seq[key] % SEQ_MODULUS
@@ -330,6 +338,7 @@ class FramePlatform(PlatformInterface):
                 f"run with cylinders={list(self.present)} or check the CAN wiring"
             )
         single = self.present == (1,)
+        self._stream_due = None
         for c in self.cylinders:
             s = SLMC.from_params(self.params, cylinder=None if single else c - 1).settings
             self._send("ControlUpdate", c, {
@@ -397,15 +406,37 @@ class FramePlatform(PlatformInterface):
         return Measurement(t, self._tick, strokes, fresh, status)
 
     def write(self, command: Command) -> None:
-        """Send valve voltages or references (checked first: nothing bad reaches the bus)."""
+        """Send valve voltages or references (checked first: nothing bad reaches the bus).
+
+        With the reference buffer every row of ``command.reference`` is the stream's next
+        sample (a row due no later than the current sample is late: dropped and counted
+        as ``late_references``); without it only row 0, for this sample.
+        """
         command = check_command(command, len(self.cylinders), self.mode, self.params.actuator.stroke)
         if command.valve is not None:
             for c, u in zip(self.cylinders, command.valve):
                 self._send("ValveCommand", c, {"valve_voltage": _dac_safe(u)})
             return
-        target = (self._tick + self.buffer_samples) % TICK_MODULUS
-        for c, x in zip(self.cylinders, command.reference[0]):
-            self._send("ReferenceCommand", c, {"reference": x, "tick": target})
+        if not self.buffer_samples:
+            for c, x in zip(self.cylinders, command.reference[0]):
+                self._send("ReferenceCommand", c, {"reference": x, "tick": self._tick % TICK_MODULUS})
+            return
+        due = self._tick + self.buffer_samples if self._stream_due is None else self._stream_due
+        for row in command.reference:
+            if due <= self._tick:
+                self.counters["late_references"] += 1
+            else:
+                for c, x in zip(self.cylinders, row):
+                    self._send("ReferenceCommand", c, {"reference": x, "tick": due % TICK_MODULUS})
+            due += 1
+        self._stream_due = due
+
+    def reference_backlog(self) -> int:
+        """Samples up to ``buffer`` ahead of the current one that the stream has not reached
+        beyond the next row (0 without the buffer, before the first write, or on time)."""
+        if not self.buffer_samples or self._stream_due is None:
+            return 0
+        return max(self._tick + self.buffer_samples - self._stream_due, 0)
 
     def jog(self, cylinder: int, direction: int) -> None:
         """The manual buttons: jog ``cylinder`` (node id) out (+1) or in (-1) at low speed for 20 ms.

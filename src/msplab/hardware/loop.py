@@ -4,7 +4,10 @@ Per sample k: ``read()`` the measurement, hold back implausible jumps
 (:class:`~msplab.hardware.firmware.GlitchGuard`), step the controller on the strokes and
 the reference preview ``r[k : k + preview]``, check its output, ``write()`` it. In
 reference-position mode (``controller=None``) the loop sends the reference preview and
-the nodes' onboard SLMC closes the loop.
+the nodes' onboard SLMC closes the loop; with the nodes' reference buffer it streams the
+reference rows in the nodes' time, one per sample plus whatever the buffer lacks after the PC
+fell behind (:meth:`~msplab.hardware.interface.PlatformInterface.reference_backlog`), so a late
+PC leaves no hole in the platform's motion while it is less than the buffer late.
 
 Timing
 ------
@@ -255,6 +258,7 @@ def run(
         bar = tqdm(total=n_samples, unit="sample", leave=False)
     stopped_at = None
     end = n_samples
+    streamed = 0  # reference rows sent in onboard mode
     active = False
     try:
         interface.activate()
@@ -307,7 +311,9 @@ def run(
                     held[i] = used
             log.y_used[k] = held
             if onboard:
-                interface.write(Command(reference=padded[k : k + preview]))
+                rows = np.minimum(np.arange(streamed, streamed + 1 + interface.reference_backlog()), len(padded) - 1)
+                interface.write(Command(reference=padded[rows]))
+                streamed += rows.size
             else:
                 u = _controller_output(controller, log, k, held, padded[k : k + preview], flat, n, interface, counts)
                 closing = stale > HOLD_SAMPLES
