@@ -154,7 +154,7 @@ def test_startup_identification_through_the_interface():
 
 
 def _stalled_stream(catch_up: bool):
-    """40 samples of buffered references; the PC writes nothing in samples 10-14."""
+    """40 samples of buffered references (the PC writes nothing in samples 10-14), then a 41st read."""
     interface = TwinPlatform("thesis", mode="reference", buffer=0.1)
     interface.activate()
     rows = 0.6 + 0.001 * np.arange(60)[:, None] * np.ones(3)
@@ -166,6 +166,7 @@ def _stalled_stream(catch_up: bool):
         count = 1 + (interface.reference_backlog() if catch_up else 0)
         interface.write(Command(reference=rows[sent : sent + count]))
         sent += count
+    interface.read()  # the next sample, before its write
     return interface, sent
 
 
