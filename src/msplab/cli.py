@@ -14,7 +14,8 @@ from msplab.commands.common import CliError
 
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
-    "demo", "model", "simulate", "scenario", "kinematics", "ship", "node", "run", "identify", "experiment", "codegen",
+    "demo", "model", "simulate", "scenario", "compare", "kinematics", "ship", "node", "run", "identify", "experiment",
+    "codegen",
 )
 
 
