@@ -211,13 +211,15 @@ class EKF:
         ndarray, shape (n,)
             The updated estimate.
         """
+        # z goes in as shape (1, 1): with shape (1,) filterpy's x + K @ residual broadcasts the
+        # state to (n, n) and adds the position innovation to every state
         if not self._started:
             self._started = True
             self._filter.x[0, 0] = y
-            self._filter.update(np.array([y]), self._Hj, self._hx)
+            self._filter.update(np.array([[y]]), self._Hj, self._hx)
             return self.z
         self._filter.predict(u=u_prev)
-        self._filter.update(np.array([y]), self._Hj, self._hx)
+        self._filter.update(np.array([[y]]), self._Hj, self._hx)
         return self.z
 
     def step_function(self) -> ca.Function:
