@@ -1,10 +1,11 @@
 """``msplab codegen``: C source, header, Makefile and example loop of a controller (CasADi codegen).
 
-``msplab codegen slmc --out DIR [--float] [--cylinder N] [--build]`` writes the SLMC's
-sample (:mod:`msplab.codegen.slmc`) as a package (:mod:`msplab.codegen.package`). With
-``--build`` it runs ``make`` and checks the example loop against the Python controller
-along a closed loop on the twin (1e-9 V in double, 1e-3 V in float); a failed check
-exits with code 1.
+``msplab codegen slmc|mpc|ekf --out DIR [--float] [--cylinder N] [--build]`` writes the
+SLMC's sample (:mod:`msplab.codegen.slmc`), the MPC's QP step or its EKF's step
+(:mod:`msplab.codegen.mpc`) as a package (:mod:`msplab.codegen.package`); ``--horizon``
+and ``--solver`` set the MPC's. With ``--build`` it runs ``make`` and replays a closed loop
+of the Python controller on the twin through the example loop (1e-9 in double, 1e-3 V in
+float); a failed check exits with code 1.
 """
 
 from __future__ import annotations
@@ -12,22 +13,22 @@ from __future__ import annotations
 import argparse
 
 from msplab.codegen.package import build
-from msplab.codegen.slmc import check_package, write_slmc_package
 from msplab.commands.common import CliError, add_params_options, emit, params_from_args
-from msplab.platform.slmc import SLMC
 
-TARGETS = ("slmc",)
+TARGETS = ("slmc", "mpc", "ekf")
 """Controllers ``msplab codegen`` generates."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``codegen``."""
     parser = subparsers.add_parser("codegen", help="generate C code of a controller (CasADi)")
-    parser.add_argument("target", choices=TARGETS, help="controller to generate")
+    parser.add_argument("target", choices=TARGETS, help="slmc, mpc (its QP step) or ekf (its observer step)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     parser.add_argument("--float", action="store_true", help="single precision (casadi_real = float), as on a dsPIC")
     parser.add_argument("--cylinder", type=int, metavar="N",
-                        help="platform cylinder 1-3 (Table 7.1 gains); default the single actuator of chapter 6")
+                        help="platform cylinder 1-3 (Table 7.1 values); default the single actuator of chapter 6")
+    parser.add_argument("--horizon", type=int, help="MPC horizon, samples (default the MPC's)")
+    parser.add_argument("--solver", help="MPC QP plugin that generates C: daqp (default) or qrqp")
     parser.add_argument("--build", action="store_true",
                         help="run make (gcc) and check the example loop against the Python controller")
     add_params_options(parser)
@@ -39,21 +40,44 @@ def _codegen(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     if args.cylinder is not None and not 1 <= args.cylinder <= len(params.cylinders):
         raise CliError(f"--cylinder {args.cylinder}: allowed 1 to {len(params.cylinders)} (or omit it for the single actuator)")
-    settings = SLMC.from_params(params, cylinder=None if args.cylinder is None else args.cylinder - 1).settings
-    package = write_slmc_package(settings, args.out, "float" if args.float else "double")
+    cylinder = None if args.cylinder is None else args.cylinder - 1
+    if args.target == "slmc" and (args.horizon is not None or args.solver is not None):
+        raise CliError("--horizon and --solver are MPC options (codegen mpc or ekf)")
+    precision = "float" if args.float else "double"
+    if args.target == "slmc":
+        from msplab.codegen.slmc import check_package, write_slmc_package
+        from msplab.platform.slmc import SLMC
+
+        settings = SLMC.from_params(params, cylinder=cylinder).settings
+        package = write_slmc_package(settings, args.out, precision)
+        check = lambda: check_package(package, settings, params)  # noqa: E731
+    else:
+        from msplab.codegen import mpc as generated
+        from msplab.platform import make_controller
+
+        options = {k: v for k, v in (("horizon", args.horizon), ("solver", args.solver)) if v is not None}
+        # the check compares what the QP decides: no reference monitoring, no deadline fallback
+        mpc = make_controller("mpc", params, cylinder=cylinder, reference_monitoring=False, deadline=float("inf"),
+                              **options)
+        if args.target == "mpc":
+            package = generated.write_mpc_package(mpc, args.out, precision)
+            check = lambda: generated.check_mpc_package(package, mpc, params)  # noqa: E731
+        else:
+            package = generated.write_ekf_package(mpc.observer, args.out, precision)
+            check = lambda: generated.check_ekf_package(package, mpc, params)  # noqa: E731
     result = {"target": args.target, "function": package.name, "precision": package.precision,
-              "directory": str(package.directory), "gains": package.manifest["meta"]["gains"]}
+              "directory": str(package.directory)}
     text = f"wrote {package.name} ({package.precision}) to {package.directory}"
     code = 0
     if args.build:
         result["build_s"] = build(package)
-        result["check"] = check_package(package, settings, params)
-        check = result["check"]
-        text += (f"; built in {result['build_s']:.2f} s; closed-loop check over {check['samples']} samples: "
-                 f"max |du| = {check['max_abs_du']:.3g} V (tolerance {check['tolerance']:g} V) "
-                 f"{'passed' if check['passed'] else 'FAILED'}; "
-                 f"C step median {check['timing']['median_ns']} ns, p99 {check['timing']['p99_ns']} ns")
-        code = 0 if check["passed"] else 1
+        result["check"] = outcome = check()
+        worst = outcome.get("max_abs_du", outcome.get("max_abs_dz"))
+        text += (f"; built in {result['build_s']:.2f} s; closed-loop check over {outcome['samples']} samples: "
+                 f"max difference {worst} (tolerance {outcome['tolerance']}) "
+                 f"{'passed' if outcome['passed'] else 'FAILED'}; C step median {outcome['timing']['median_ns']} ns, "
+                 f"p99 {outcome['timing']['p99_ns']} ns")
+        code = 0 if outcome["passed"] else 1
     result["files"] = package.files()
     emit(args, result, text)
     return code
