@@ -288,14 +288,17 @@ CFLAGS = -O2
 
 all: lib{name}.so {name}_loop
 
-lib{name}.so: {name}.c {name}.h
-\t$(CC) $(CPPFLAGS) $(CFLAGS) -fPIC -shared {name}.c -o $@ $(LDLIBS)
+{name}.o: {name}.c {name}.h
+\t$(CC) $(CPPFLAGS) $(CFLAGS) -fPIC -c {name}.c -o $@
 
-{name}_loop: main.c {name}.c {name}.h
-\t$(CC) $(CPPFLAGS) $(CFLAGS) main.c {name}.c -o $@ $(LDLIBS)
+lib{name}.so: {name}.o
+\t$(CC) -shared {name}.o -o $@ $(LDLIBS)
+
+{name}_loop: main.c {name}.o
+\t$(CC) $(CPPFLAGS) $(CFLAGS) main.c {name}.o -o $@ $(LDLIBS)
 
 clean:
-\trm -f lib{name}.so {name}_loop
+\trm -f {name}.o lib{name}.so {name}_loop
 
 .PHONY: all clean
 """

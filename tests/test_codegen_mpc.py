@@ -1,0 +1,106 @@
+"""Generated C of the MPC's QP step and of its EKF step (issue 9), against the Python MPC + EKF.
+
+Source of every number: the Python :class:`msplab.mpc.linear_mpc.LinearMPC` (its QP through
+``casadi.qpsol``, its observer through filterpy) along a closed loop on a twin whose
+parameters are off from the design model's (mass +30 %, friction x1.5, 6 bar). The QP is
+strictly convex, so its solution does not depend on the warm start: the C step must give
+the Python valve voltage to 1e-9 V wherever the QP decided it. The EKF must give the same
+estimates to 1e-9 in double; in float the offset within 1e-3 V (it enters the control one
+to one) and the position within a hundredth of an encoder step.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from msplab import twin
+from msplab.cli import main
+from msplab.codegen import CodegenError, build, run_program
+from msplab.codegen.mpc import record_mpc_loop, write_ekf_package, write_mpc_package
+from msplab.mpc.observer import EKF
+from msplab.platform import make_controller
+
+DT = 0.01
+
+
+def reference(duration: float = 15.0) -> np.ndarray:
+    """A 0.3 m, 1.2 rad/s sine, then a step down and a step up (m)."""
+    t = np.arange(int(duration / DT)) * DT
+    r = 0.6 + 0.3 * np.sin(1.2 * t)
+    r[t >= 8.0] = 0.25
+    r[t >= 11.0] = 0.95
+    return r
+
+
+def qp_mpc(**options):
+    # what the QP decides alone: no reference monitoring, no deadline fallback
+    return make_controller("mpc", "thesis", horizon=20, reference_monitoring=False, deadline=float("inf"), **options)
+
+
+@pytest.fixture(scope="module")
+def loop(far):
+    mpc = qp_mpc()
+    return mpc, record_mpc_loop(mpc, far, reference())
+
+
+def test_c_mpc_step_equals_the_python_qp(loop, tmp_path):
+    mpc, record = loop
+    package = write_mpc_package(mpc, tmp_path / "mpc")
+    build(package, cflags="-O1")
+    out, timing = run_program(package, np.column_stack([record.z, record.r, record.u_prev]))
+    assert record.solved.mean() > 0.95 and timing["failures"] == 0
+    assert np.max(np.abs(out[record.solved, 0] - record.u_valve[record.solved])) <= 1e-9
+    # the run is not trivial: both valve directions, and the valve at full opening
+    u = record.u_valve
+    assert np.any(u > 5.0) and np.any(u < 5.0) and np.any((u == 10.0) | (u == 0.0))
+
+
+@pytest.mark.heavy
+def test_c_mpc_step_with_qrqp_equals_the_python_qp(far, tmp_path):
+    mpc = qp_mpc(solver="qrqp")
+    record = record_mpc_loop(mpc, far, reference(8.0))
+    package = write_mpc_package(mpc, tmp_path / "mpc")
+    build(package, cflags="-O1")
+    out, timing = run_program(package, np.column_stack([record.z, record.r, record.u_prev]))
+    assert timing["failures"] == 0
+    assert np.max(np.abs(out[record.solved, 0] - record.u_valve[record.solved])) <= 1e-9
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_c_ekf_step_equals_the_python_filter(loop, tmp_path, precision):
+    mpc, record = loop
+    ekf = EKF(mpc.observer.model)
+    ekf.step(record.y[0], record.u_prev[0])  # the first sample after a reset only sets the position
+    package = write_ekf_package(ekf, tmp_path / precision, precision)
+    build(package, cflags="-O1")
+    out, _ = run_program(package, np.column_stack([record.u_prev[1:], record.y[1:]]))
+    expected = np.array([ekf.step(y, u) for y, u in zip(record.y[1:], record.u_prev[1:])])
+    error = np.max(np.abs(out - expected), axis=0)
+    if precision == "double":
+        assert np.all(error <= 1e-9)
+    else:
+        assert error[0] <= 0.01 * twin.ENCODER_STEP and error[3] <= 1e-3
+        assert error.max() > 1e-12  # single precision really ran
+    # the filter's estimate is the closed loop's: the MPC got the same z from it
+    np.testing.assert_allclose(expected, record.z[1:], rtol=0, atol=1e-12)
+
+
+def test_mpc_packages_refuse_what_cannot_work(loop, tmp_path):
+    mpc, _ = loop
+    with pytest.raises(CodegenError, match="no float build of the MPC"):
+        write_mpc_package(mpc, tmp_path / "f", "float")
+    with pytest.raises(CodegenError, match="'osqp' generates no C"):
+        write_mpc_package(make_controller("mpc", "thesis", horizon=5, solver="osqp"), tmp_path / "o")
+
+
+def test_cli_codegen_ekf_builds_and_checks(tmp_path, capsys):
+    assert main(["codegen", "ekf", "--out", str(tmp_path / "ekf"), "--float", "--build", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["function"] == "ekf_step" and result["check"]["passed"]
+    assert result["check"]["max_abs_dz"]["d"] <= 1e-3
+    assert main(["codegen", "mpc", "--out", str(tmp_path / "mpc"), "--solver", "highs"]) == 2
+    assert "generates no C" in capsys.readouterr().err
+    assert main(["codegen", "slmc", "--out", str(tmp_path / "s"), "--horizon", "20"]) == 2
