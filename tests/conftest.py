@@ -38,3 +38,19 @@ def far_kv(far):
     run = twin.single(far).simulate(experiments.step(0.5, 5.0, control.V_hi, control.V_low).u_valve, 0.06)
     inside = (run.x[:, 0] > 0.3) & (run.x[:, 0] < 0.9)
     return float(np.mean(run.xdot[inside, 0])) / 0.5
+
+
+@pytest.fixture(scope="session")
+def sine_and_steps():
+    """``reference(duration=30.0) -> ndarray (N,)``, m at 100 Hz: a 0.3 m, 1.2 rad/s sine about
+    0.6 m (the valve saturates at its turns) to 40 % of the run, a step down to 0.25 m, a step
+    up to 0.95 m at 67 %, held (reference monitoring engages)."""
+
+    def reference(duration: float = 30.0) -> np.ndarray:
+        t = np.arange(int(round(duration / 0.01))) * 0.01
+        r = 0.6 + 0.3 * np.sin(1.2 * t)
+        r[t >= 0.4 * duration] = 0.25
+        r[t >= 0.67 * duration] = 0.95
+        return r
+
+    return reference

@@ -28,20 +28,11 @@ from msplab.platform.slmc import SLMC
 DT = 0.01
 
 
-def tracking_reference(duration: float = 30.0) -> np.ndarray:
-    """A 0.3 m, 1.2 rad/s sine (saturating turns), a step and holds (reference monitoring engages)."""
-    t = np.arange(int(duration / DT)) * DT
-    r = 0.6 + 0.3 * np.sin(1.2 * t)
-    r[t >= 12.0] = 0.25
-    r[t >= 20.0] = 0.95
-    return r
-
-
 @pytest.fixture(scope="module")
-def python_run(far):
+def python_run(far, sine_and_steps):
     """The Python SLMC (thesis settings) closing the loop on the `far` twin."""
     ctrl = SLMC.from_params("thesis")
-    return ctrl.settings, run(ctrl, twin.single(far), tracking_reference())
+    return ctrl.settings, run(ctrl, twin.single(far), sine_and_steps())
 
 
 @pytest.fixture(scope="module")
@@ -60,10 +51,10 @@ def packages(tmp_path_factory, python_run):
 @pytest.mark.parametrize("options", [
     {}, {"saturation": "modified"}, {"friction_function": False}, {"cylinder": 1}, {"reference_monitoring": False},
 ], ids=["linear", "modified-saturation", "no-friction-function", "cylinder-2", "no-monitoring"])
-def test_function_in_the_loop_equals_python_slmc(far, options):
+def test_function_in_the_loop_equals_python_slmc(far, sine_and_steps, options):
     python = SLMC.from_params("thesis", **options)
     generated = GeneratedSLMC(slmc_function(python.settings), python.settings)
-    ref = tracking_reference(20.0)
+    ref = sine_and_steps(20.0)
     a = run(python, twin.single(far), ref)
     b = run(generated, twin.single(far), ref)
     assert np.max(np.abs(b.u_valve - a.u_valve)) <= 1e-9
@@ -86,10 +77,10 @@ def test_c_double_equals_python_along_the_closed_loop(python_run, packages):
     assert timing["calls"] == len(rows) and timing["failures"] == 0
 
 
-def test_c_library_in_the_loop_equals_python(far, python_run, packages):
+def test_c_library_in_the_loop_equals_python(far, sine_and_steps, python_run, packages):
     settings, loop = python_run
     onboard = GeneratedSLMC.from_package(packages["double"].directory, settings)
-    again = run(onboard, twin.single(far), tracking_reference())
+    again = run(onboard, twin.single(far), sine_and_steps())
     assert np.max(np.abs(again.u_valve - loop.u_valve)) <= 1e-9
     np.testing.assert_array_equal(again.y, loop.y)
 
@@ -118,10 +109,10 @@ def test_package_refuses_other_compiled_settings(python_run, packages):
     assert GeneratedSLMC.from_package(packages["double"].directory, cylinder3).settings.phi == cylinder3.phi
 
 
-def test_reconfigured_gains_follow_the_python_slmc(far):
+def test_reconfigured_gains_follow_the_python_slmc(far, sine_and_steps):
     python = SLMC.from_params("thesis")
     generated = GeneratedSLMC(slmc_function(python.settings), python.settings)
-    ref = tracking_reference(6.0)
+    ref = sine_and_steps(6.0)
     plant_a, plant_b = twin.single(far), twin.single(far)
     plant_a.reset(0.6)
     plant_b.reset(0.6)

@@ -23,16 +23,6 @@ from msplab.codegen.mpc import record_mpc_loop, write_ekf_package, write_mpc_pac
 from msplab.mpc.observer import EKF
 from msplab.platform import make_controller
 
-DT = 0.01
-
-
-def reference(duration: float = 15.0) -> np.ndarray:
-    """A 0.3 m, 1.2 rad/s sine, then a step down and a step up (m)."""
-    t = np.arange(int(duration / DT)) * DT
-    r = 0.6 + 0.3 * np.sin(1.2 * t)
-    r[t >= 8.0] = 0.25
-    r[t >= 11.0] = 0.95
-    return r
 
 
 def qp_mpc(**options):
@@ -41,9 +31,9 @@ def qp_mpc(**options):
 
 
 @pytest.fixture(scope="module")
-def loop(far):
+def loop(far, sine_and_steps):
     mpc = qp_mpc()
-    return mpc, record_mpc_loop(mpc, far, reference())
+    return mpc, record_mpc_loop(mpc, far, sine_and_steps(15.0))
 
 
 def test_c_mpc_step_equals_the_python_qp(loop, tmp_path):
@@ -59,9 +49,9 @@ def test_c_mpc_step_equals_the_python_qp(loop, tmp_path):
 
 
 @pytest.mark.heavy
-def test_c_mpc_step_with_qrqp_equals_the_python_qp(far, tmp_path):
+def test_c_mpc_step_with_qrqp_equals_the_python_qp(far, sine_and_steps, tmp_path):
     mpc = qp_mpc(solver="qrqp")
-    record = record_mpc_loop(mpc, far, reference(8.0))
+    record = record_mpc_loop(mpc, far, sine_and_steps(8.0))
     package = write_mpc_package(mpc, tmp_path / "mpc")
     build(package, cflags="-O1")
     out, timing = run_program(package, np.column_stack([record.z, record.r, record.u_prev]))

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import math
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -58,7 +59,7 @@ def write_mpc_package(mpc: LinearMPC, out: str | Path, precision: str = "double"
     return write_package(
         mpc.step_function(), out, stream=("z", "r", "u_prev"),
         feedback={"U0": "U", "lam_x0": "lam_x", "lam_g0": "lam_g"}, print_outputs=("u_valve", "u"),
-        precision=precision, meta={"controller": "mpc", "settings": asdict(mpc.settings)},
+        precision=precision, meta={"controller": "mpc", "settings": {k: v if v != math.inf else "inf" for k, v in asdict(mpc.settings).items()}},
         casadi_libraries=SOLVER_LIBRARIES[solver],
     )
 

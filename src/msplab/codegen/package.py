@@ -182,7 +182,11 @@ def write_package(
     }
     (directory / "main.c").write_text(_main_c(function, manifest))
     (directory / "Makefile").write_text(_makefile(name, casadi_libraries))
-    (directory / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+    try:
+        text = json.dumps(manifest, indent=1, allow_nan=False)
+    except ValueError as err:
+        raise CodegenError(f"meta of {name}: {err} (write inf or nan as strings)") from None
+    (directory / MANIFEST).write_text(text + "\n")
     return Package(directory, manifest)
 
 

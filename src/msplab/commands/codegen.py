@@ -67,6 +67,8 @@ def _codegen(args: argparse.Namespace) -> int:
             check = lambda: generated.check_ekf_package(package, mpc, params)  # noqa: E731
     result = {"target": args.target, "function": package.name, "precision": package.precision,
               "directory": str(package.directory)}
+    if args.target == "slmc":
+        result["gains"] = package.manifest["meta"]["gains"]
     text = f"wrote {package.name} ({package.precision}) to {package.directory}"
     code = 0
     if args.build:
