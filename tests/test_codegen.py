@@ -174,3 +174,11 @@ def test_cli_codegen_builds_and_checks(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     assert main(["codegen", "slmc", "--out", str(tmp_path / "file")]) == 2
     assert "is a file" in capsys.readouterr().err
+
+
+def test_cli_node_onboard_names_a_package_it_cannot_run(packages, tmp_path, capsys):
+    assert main(["node", "--interface", "virtual", "--channel", "codegen-onboard", "--onboard", str(tmp_path)]) == 2
+    assert "not a generated package" in capsys.readouterr().err
+    float_dir = str(packages["float"].directory)
+    assert main(["node", "--interface", "virtual", "--channel", "codegen-onboard", "--onboard", float_dir]) == 2
+    assert "float package cannot be loaded" in capsys.readouterr().err
