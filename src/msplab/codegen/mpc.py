@@ -9,7 +9,7 @@
     ``libdaqpstat.a`` that ships inside the casadi package; the other plugins generate no
     C. There is no float build of the MPC: daqp's library is compiled for double (a float
     ``casadi_real`` hands it float arrays as double pointers), and qrqp's float build fails
-    nearly every solve at its tolerances (measured: 1497 of 1500 on a closed loop).
+    nearly every solve at its tolerances (tried on a closed loop at horizon 20).
 ``ekf_step(z, P, u, y) -> (z_next, P_next)``
     :meth:`msplab.mpc.observer.EKF.step_function`: one predict with the control ``u`` (V)
     held over the last sample and one update with the position ``y`` (m). The example loop
