@@ -19,8 +19,11 @@ from msplab import twin
 from msplab.cli import main
 from msplab.codegen import CodegenError, GeneratedSLMC, build, read_package, run_program, slmc_function, write_slmc_package
 from msplab.codegen.package import write_package
+from msplab.hardware.can_platform import BusConfig, CanPlatform
+from msplab.hardware.firmware import TwinRig
 from msplab.hardware.interface import TwinPlatform
 from msplab.hardware.loop import run as hardware_run
+from msplab.hardware.node import TwinNode
 from msplab.platform.controller import ControllerError
 from msplab.platform.loop import run
 from msplab.platform.slmc import SLMC
@@ -148,6 +151,23 @@ def test_onboard_generated_slmc_equals_python_onboard(packages):
     np.testing.assert_array_equal(generated.u_applied[:-1], python.u_applied[:-1])
     assert np.all(np.isnan(generated.u))  # the PC sent references only
     assert np.sum(python.u_applied[450:-1] == 5.0) > 300 and np.any(python.u_applied[:400] != 5.0)
+
+
+def test_bus_node_with_generated_slmc_equals_bus_node_with_python(packages):
+    # the twin node on a bus (lockstep, buffered references as the DBC encodes them) running
+    # the compiled SLMC, against the same node running the Python SLMC
+    t = np.arange(300) * DT
+    strokes = 0.6 + 0.2 * np.sin(1.2 * t)[:, None] * np.array([1.0, 0.5, -0.5])
+    logs = []
+    for onboard in (None, packages["double"].directory):
+        config = BusConfig("virtual", f"codegen-onboard-{onboard is None}")
+        with TwinNode(config, TwinRig("thesis", onboard=onboard)):
+            with CanPlatform(config, "thesis", mode="reference", buffer=0.2, lockstep=True) as interface:
+                logs.append(hardware_run(interface, None, strokes))
+    np.testing.assert_array_equal(logs[1].y, logs[0].y)
+    np.testing.assert_array_equal(logs[1].u_applied[:-1], logs[0].u_applied[:-1])
+    assert logs[1].faults["timing_violations"] == 0 and logs[1].faults["watchdog_trips"] == 0
+    assert np.ptp(logs[1].y[:, 0]) > 0.1  # it moved (0.2 m sine, 3 s)
 
 
 def test_write_package_names_bad_wiring(tmp_path):
