@@ -202,3 +202,11 @@ def test_cli_node_onboard_names_a_package_it_cannot_run(packages, tmp_path, caps
     float_dir = str(packages["float"].directory)
     assert main(["node", "--interface", "virtual", "--channel", "codegen-onboard", "--onboard", float_dir]) == 2
     assert "float package cannot be loaded" in capsys.readouterr().err
+
+
+def test_rewritten_package_must_be_built_again(tmp_path):
+    settings = SLMC.from_params("thesis").settings
+    build(write_slmc_package(settings, tmp_path / "p"))
+    write_slmc_package(SLMC.from_params("thesis", phi=150.0).settings, tmp_path / "p")  # not built
+    with pytest.raises(CodegenError, match="build the package first"):
+        GeneratedSLMC.from_package(tmp_path / "p", settings)

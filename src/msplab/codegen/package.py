@@ -104,7 +104,8 @@ def write_package(
     meta: Mapping[str, Any] | None = None,
     casadi_libraries: Sequence[str] = (),
 ) -> Package:
-    """Write ``function``'s C package into ``out`` (created; files of an older package replaced).
+    """Write ``function``'s C package into ``out`` (created; an older package's files replaced
+    and its build outputs removed, so nothing stale is loaded before :func:`build`).
 
     Parameters
     ----------
@@ -167,9 +168,11 @@ def write_package(
     }
     directory = Path(out)
     if directory.exists() and not directory.is_dir():
-        raise CodegenError(f"--out {directory}: is a file, expected a directory")
+        raise CodegenError(f"{directory}: is a file, expected a directory for the package")
     directory.mkdir(parents=True, exist_ok=True)
     name = function.name()
+    for stale in (f"{name}.o", f"lib{name}.so", f"{name}_loop"):
+        (directory / stale).unlink(missing_ok=True)
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": precision})
     generator.add(function)
     generator.generate(f"{directory}/")
