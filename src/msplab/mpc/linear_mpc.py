@@ -442,7 +442,8 @@ class LinearMPC:
         """``mpc_step(z[4], r[N+1], u_prev, U0[N+1], lam_x0[N+1], lam_g0[m]) -> (u_valve, u, U[N+1], lam_x[N+1], lam_g[m])``.
 
         The QP solve and friction function of one sample (no observer, no fallback) as a
-        CasADi Function for code generation, warm-start in and out as :meth:`solve` uses it.
+        CasADi Function for code generation. The warm-start inputs are passed to the solver;
+        the plugins used here start from their own guess, as :meth:`solve` does.
         """
         P = self.problem
         N = P.horizon
