@@ -82,8 +82,8 @@ def test_mpc_packages_refuse_what_cannot_work(loop, tmp_path):
     mpc, _ = loop
     with pytest.raises(CodegenError, match="no float build of the MPC"):
         write_mpc_package(mpc, tmp_path / "f", "float")
-    with pytest.raises(CodegenError, match="'osqp' generates no C"):
-        write_mpc_package(make_controller("mpc", "thesis", horizon=5, solver="osqp"), tmp_path / "o")
+    with pytest.raises(CodegenError, match="'qpoases' generates no C"):
+        write_mpc_package(make_controller("mpc", "thesis", horizon=5, solver="qpoases"), tmp_path / "o")
 
 
 def test_cli_codegen_ekf_builds_and_checks(tmp_path, capsys):
