@@ -86,6 +86,17 @@ def test_synth_then_prepare(capsys, tmp_path):
     assert plot.stat().st_size > 10_000
 
 
+def test_two_minute_synth_prepares_and_says_what_it_honours(capsys, tmp_path):
+    # issue 11's new-user path: `ship synth --duration 120` then `ship prepare` exited 2
+    ship, ref = tmp_path / "ship.csv", tmp_path / "ref.csv"
+    _json(capsys, ["ship", "synth", "--hs", "4", "--tp", "9", "--duration", "120", "--seed", "1", "--out", str(ship), "--json"])
+    assert main(["ship", "prepare", str(ship), "--out", str(ref)]) == 0
+    text = capsys.readouterr().out
+    edge = float(re.search(r"pass edges from ([0-9.]+) Hz searched", text).group(1))
+    assert edge > 0.05
+    assert ship_io.read_reference(ref).time.size >= 3000  # min_reference, 30 s
+
+
 @pytest.mark.skipif(not NBP.exists(), reason="NBP1406 data set not present")
 def test_prepare_real_nmea_reports_sentences(capsys, tmp_path):
     out = _json(capsys, ["ship", "prepare", str(NBP), "--offsets", "0", "0", "0", "--out", str(tmp_path / "r.csv"), "--json"])

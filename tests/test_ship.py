@@ -299,10 +299,38 @@ def test_share_beyond_table_2_1_limits_matches_a_sinusoid():
     assert shares["pitch_rate"] == 0 and shares["roll_acceleration"] == 0
 
 
-def test_short_record_and_gaps_are_errors():
-    motion = ship_synth.synthesise(3.25, 9.7, 30.0, seed=1)
+def test_a_two_minute_record_prepares_with_the_pass_band_it_can_honour():
+    # issue 11: a 120 s record used to fail on the 731-tap filter of the lowest edge (0.05 Hz)
+    s = PipelineSettings()
+    prep = ship_pipeline.prepare(ship_synth.synthesise(4.0, 9.0, 120.0, seed=1))
+    longest = ship_pipeline.design_fir("highpass", s.highpass_rate, s.highpass_band[0],
+                                       s.highpass_band[0] * s.highpass_stop_ratio, s.highpass_ripple, s.highpass_stop_gain)
+    # that filter would leave less than min_reference of 120 s (trim of both filters at both ends)
+    assert 120.0 - 2 * (prep.lowpass.order / 100 + longest.order / 10) < s.min_reference
+    assert s.highpass_band[0] < prep.highpass_lowest <= prep.highpass.pass_edge
+    assert prep.summary()["highpass_lowest_hz"] == prep.highpass_lowest
+    # the edge is the lowest that leaves min_reference: 1% below it the filter is too long
+    below = ship_pipeline.design_fir("highpass", s.highpass_rate, 0.99 * prep.highpass_lowest,
+                                     0.99 * prep.highpass_lowest * s.highpass_stop_ratio, s.highpass_ripple,
+                                     s.highpass_stop_gain)
+    assert 120.0 - 2 * (prep.lowpass.order / 100 + below.order / 10) < s.min_reference + 0.2
+    assert prep.reference.time.size >= s.min_reference * 100
+    dev, gain = prep.highpass.deviations()  # the filter used meets its specification
+    assert dev <= s.highpass_ripple and gain <= s.highpass_stop_gain
+
+
+def test_too_short_record_says_the_shortest_it_takes():
+    import re
+
+    with pytest.raises(ship_io.ShipDataError, match="too short") as err:
+        ship_pipeline.prepare(ship_synth.synthesise(3.25, 9.7, 30.0, seed=1))
+    need = float(re.search(r"the shortest record prepared is ([0-9.]+) s", str(err.value)).group(1))
+    ship_pipeline.prepare(ship_synth.synthesise(3.25, 9.7, need + 0.1, seed=1))  # what it says is true
     with pytest.raises(ship_io.ShipDataError, match="too short"):
-        ship_pipeline.prepare(motion)
+        ship_pipeline.prepare(ship_synth.synthesise(3.25, 9.7, need - 0.2, seed=1))
+
+
+def test_gaps_are_errors():
     t = np.concatenate([np.arange(0, 100.0), np.arange(105.0, 200.0)])
     gappy = ship_io.ShipMotion(t, np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), "gappy")
     with pytest.raises(ship_io.ShipDataError, match=r"gappy: gap of 6\.000 s after sample 99"):

@@ -86,6 +86,9 @@ def _prepare(args: argparse.Namespace) -> int:
         f"strokes " + ", ".join(f"[{lo:.3f}, {hi:.3f}]" for lo, hi in out["stroke_range_m"]) + " m"
         + (f"; beyond Table 2.1: {limits}" if limits else "")
     )
+    if out["highpass_lowest_hz"] > settings.highpass_band[0]:
+        text += (f"; record short for the {settings.highpass_band[0]:g} Hz high-pass: pass edges from "
+                 f"{out['highpass_lowest_hz']:.3f} Hz searched (ship motion below that is not reproduced)")
     if report is not None:
         text += f"; NMEA: {report.psxn23} $PSXN,23 records, {report.bad} bad lines"
     emit(args, out, text)

@@ -97,7 +97,12 @@ class PipelineSettings:
     highpass_rate: float = 10.0
     """Rate the high-pass runs at, Hz (a divisor of 100 Hz, above 2x the low-pass stop edge)."""
     highpass_band: tuple[float, float] = (0.05, 0.5)
-    """Range searched for the high-pass pass edge, Hz."""
+    """Range searched for the high-pass pass edge, Hz. A record too short for the lowest edge's
+    filter is searched from the lowest edge whose filter leaves ``min_reference``
+    (``Preparation.highpass_lowest``)."""
+    min_reference: float = 30.0
+    """Shortest reference written, s: what must remain of the record after the filters' trim
+    (the high-pass is fitted to the heave statistics over it)."""
     highpass_stop_ratio: float = 0.5
     """High-pass stop edge / pass edge."""
     highpass_ripple: float = 1e-2
@@ -297,6 +302,10 @@ class Preparation:
     start : int
         Index into ``motion`` of the ship sample the first reference pitch/roll come from.
     lowpass, highpass : FirFilter
+    highpass_lowest : float
+        Lowest high-pass pass edge searched, Hz: ``settings.highpass_band[0]``, or higher
+        when the record was too short for that edge's filter (the pass band it honours
+        starts no lower).
     heave_gain : float
         Gain applied after the high-pass (1 unless the highest pass edge was not enough).
     heave_mid : float
@@ -315,6 +324,7 @@ class Preparation:
     start: int
     lowpass: FirFilter
     highpass: FirFilter
+    highpass_lowest: float
     heave_gain: float
     heave_mid: float
     limited_share: float
@@ -342,6 +352,7 @@ class Preparation:
             "heave_gain": self.heave_gain,
             "heave_mid_m": self.heave_mid,
             "highpass_pass_hz": self.highpass.pass_edge,
+            "highpass_lowest_hz": self.highpass_lowest,
             "lowpass_taps": int(self.lowpass.taps.size),
             "highpass_taps": int(self.highpass.taps.size),
             "group_delay_s": self.group_delay,
@@ -353,28 +364,69 @@ class Preparation:
         }
 
 
-def _fit_highpass(heave: np.ndarray, skip: int, settings: PipelineSettings) -> tuple[FirFilter, float]:
-    """High-pass (at settings.highpass_rate) whose output std is the coverage target, and the gain.
+def _highpass(edge: float, settings: PipelineSettings) -> FirFilter:
+    """The high-pass of ``settings`` with pass edge ``edge`` (Hz), at ``settings.highpass_rate``."""
+    s = settings
+    return design_fir("highpass", s.highpass_rate, edge, edge * s.highpass_stop_ratio, s.highpass_ripple,
+                      s.highpass_stop_gain)
 
-    Bisection on the pass edge (log scale, to 0.2%) over ``settings.highpass_band``; the std
-    is taken over the samples the reference keeps, ``skip`` + the high-pass order from each end.
+
+def _lowest_edge(size: int, skip: int, settings: PipelineSettings) -> float:
+    """Lowest high-pass pass edge (Hz) whose filter leaves ``settings.min_reference`` of a record
+    of ``size`` samples at ``settings.highpass_rate``, ``skip`` + the order trimmed at each end.
+
+    The filter's length falls as its pass edge (and so its transition band) rises; bisection on
+    the edge (log scale, to 0.2%) over ``settings.highpass_band``.
+
+    Raises
+    ------
+    ShipDataError
+        If even the highest edge's filter does not fit: says the shortest record that does.
+    """
+    s = settings
+    keep = int(math.ceil(s.min_reference * s.highpass_rate))
+
+    def fits(fir: FirFilter) -> bool:
+        return size - 2 * (skip + fir.order) >= keep
+
+    low, high = s.highpass_band
+    if fits(_highpass(low, s)):
+        return low
+    shortest = _highpass(high, s)
+    if not fits(shortest):
+        need = (keep + 2 * (skip + shortest.order)) / s.highpass_rate
+        raise ShipDataError(
+            f"record too short: {size / s.highpass_rate:.1f} s; the shortest record prepared is {need:.1f} s "
+            f"(a {s.min_reference:g} s reference after trimming the low-pass and the {shortest.taps.size}-tap "
+            f"high-pass at its highest pass edge, {high:g} Hz, from both ends)"
+        )
+    while high / low > 1.002:  # low does not fit, high does
+        mid = math.sqrt(low * high)
+        if fits(_highpass(mid, s)):
+            high = mid
+        else:
+            low = mid
+    return high
+
+
+def _fit_highpass(heave: np.ndarray, skip: int, settings: PipelineSettings) -> tuple[FirFilter, float, float]:
+    """High-pass (at settings.highpass_rate) whose output std is the coverage target, the gain,
+    and the lowest pass edge the record's length allowed (Hz, :func:`_lowest_edge`).
+
+    Bisection on the pass edge (log scale, to 0.2%) from that lowest edge to the top of
+    ``settings.highpass_band``; the std is taken over the samples the reference keeps,
+    ``skip`` + the high-pass order from each end.
     """
     s = settings
     target = s.heave_range / (2 * s.coverage_sigma)
+    low = lowest = _lowest_edge(heave.size, skip, s)
+    high = s.highpass_band[1]
 
     def trial(edge: float) -> tuple[FirFilter, float]:
-        fir = design_fir("highpass", s.highpass_rate, edge, edge * s.highpass_stop_ratio,
-                         s.highpass_ripple, s.highpass_stop_gain)
+        fir = _highpass(edge, s)
         margin = skip + fir.order
-        settled = fir.apply(heave)[margin: heave.size - margin]
-        if settled.size < 2:
-            raise ShipDataError(
-                f"record too short: the {fir.taps.size}-tap high-pass needs more than "
-                f"{(skip + fir.order) / s.highpass_rate:.0f} s"
-            )
-        return fir, float(np.std(settled))
+        return fir, float(np.std(fir.apply(heave)[margin: heave.size - margin]))
 
-    low, high = s.highpass_band
     best = trial(low)
     if best[1] > target:
         best = trial(high)
@@ -386,7 +438,7 @@ def _fit_highpass(heave: np.ndarray, skip: int, settings: PipelineSettings) -> t
             else:
                 high, best = mid, (fir, std)
     fir, std = best
-    return fir, min(1.0, target / std)
+    return fir, min(1.0, target / std), lowest
 
 
 def prepare(
@@ -425,17 +477,12 @@ def prepare(
     deck = deck_heave(m, s.offset)
     lowpass = design_fir("lowpass", RATE, s.lowpass_pass, s.lowpass_stop, s.lowpass_ripple, s.lowpass_stop_gain)
     smooth = lowpass.apply(deck)
-    highpass, gain = _fit_highpass(smooth[::factor], -(-lowpass.order // factor), s)
+    highpass, gain, highpass_lowest = _fit_highpass(smooth[::factor], -(-lowpass.order // factor), s)
     n = deck.size
     heave = gain * signal.resample_poly(highpass.apply(smooth[::factor]), factor, 1)[:n]
 
     delay = lowpass.order // 2 + factor * highpass.order // 2  # (8.4), in 100 Hz samples
-    trim = lowpass.order + factor * highpass.order  # sum of the filters' orders
-    if n <= 2 * trim + 1:
-        raise ShipDataError(
-            f"{m.source}: {n / RATE:.0f} s at {RATE:g} Hz is too short; the filters' orders need "
-            f"{trim / RATE:.1f} s trimmed at each end"
-        )
+    trim = lowpass.order + factor * highpass.order  # sum of the filters' orders (_lowest_edge leaves min_reference)
     keep = slice(trim, n - trim)
     shipped = slice(trim - delay, n - trim - delay)  # pitch and roll delayed by the group delay
     heave = heave[keep]
@@ -454,7 +501,7 @@ def prepare(
     reference = PlatformReference(time, platform_heave, pitch, roll, strokes)
     return Preparation(
         reference=reference, motion=m, deck=deck, processed_heave=heave, start=trim - delay,
-        lowpass=lowpass, highpass=highpass, heave_gain=gain, heave_mid=mid,
+        lowpass=lowpass, highpass=highpass, highpass_lowest=highpass_lowest, heave_gain=gain, heave_mid=mid,
         limited_share=float(np.mean(limited)), beyond_limits=beyond_limits(reference, s.limits),
     )
 
