@@ -12,9 +12,11 @@ of faults seen.
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import time
 from pathlib import Path
 
-import numpy as np
 
 from msplab.commands.common import (
     CliError,
@@ -30,14 +32,15 @@ from msplab.commands.node import add_bus_options, bus_config_from_args
 from msplab.hardware.can_platform import CanPlatform
 from msplab.hardware.firmware import SAMPLE_TIME, TwinRig
 from msplab.hardware.interface import HardwareError, TwinPlatform
-from msplab.hardware.logs import platform_log, write_platform_log
+from msplab.hardware.logs import platform_log, write_platform_log, write_run_record
 from msplab.hardware.loop import CylinderControllers, run
 from msplab.hardware.node import CLOCKS, TwinNode
+from msplab.hardware.scores import run_metrics
 from msplab.platform import controller_names, make_controller
-from msplab.models import kinematics
-from msplab.platform.scenarios import MAX_DELAY, axis_summary
 from msplab.platform.ship_io import read_reference
 
+LIVE_PERIOD = 1.0
+"""``--monitor``: the live run record is rewritten about this often, s of wall time."""
 ONBOARD = "onboard"
 """``--controller`` value for the nodes' own SLMC (reference-position mode)."""
 
@@ -58,6 +61,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--skip", type=float, default=3.0, help="s at the start left out of the metrics (default 3)")
     parser.add_argument("--log", metavar="FILE", help="decoded platform log (.csv or .npz)")
     parser.add_argument("--can-log", metavar="FILE", help="CAN log (.asc or .blf; default --log with .asc)")
+    parser.add_argument("--record", metavar="RUN.npz",
+                        help="run record: everything the loop logged (for msplab monitor and animate)")
+    parser.add_argument("--monitor", metavar="PAGE",
+                        help="live monitor page (.html or .png) re-rendered while the run goes; keeps a run "
+                             "record (--record, default PAGE with .npz)")
     add_params_options(parser)
     add_output_options(parser)
     parser.set_defaults(func=_run)
@@ -92,21 +100,31 @@ def _run(args: argparse.Namespace) -> int:
         interface, node = _interface(args, params, "reference" if onboard else "valve", can_log)
     except HardwareError as err:
         raise CliError(str(err)) from None
+    record = args.record or (str(Path(args.monitor).with_suffix(".npz")) if args.monitor else None)
+    live = LiveMonitor(record, args.monitor, args) if args.monitor else None
+    log = None
     try:
-        log = run(interface, controller, reference, args.duration, progress=show_progress(args))
+        log = run(interface, controller, reference, args.duration, progress=show_progress(args),
+                  observe=live.observe if live else None)
     except HardwareError as err:
         raise CliError(str(err)) from None
     finally:
         interface.close()
         if node is not None:
             node.stop()
+        if live is not None and log is None:
+            live.abort()
+    if record:
+        write_run_record(log, record)
+    if live is not None:
+        live.finish()
     held = write_platform_log(log, args.log) if args.log else platform_log(log)[1]
-    metrics = _metrics(log, params, args.buffer, args.skip)
+    metrics = run_metrics(log, params, args.buffer, args.skip)
     result = {
         "backend": args.backend, "controller": args.controller, "samples": len(log.t),
         "duration_s": len(log.t) * SAMPLE_TIME, "metrics": metrics, "faults": log.faults,
         "events": [{"t_s": t, "event": e} for t, e in log.events], "log": args.log,
-        "can_log": can_log,
+        "can_log": can_log, "record": record, "monitor": args.monitor,
         "held_cells": held,
     }
     if args.plot:
@@ -121,34 +139,49 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _metrics(log, params, buffer: float, skip: float) -> dict:
-    """Tracking metrics per stroke, and per heave/pitch/roll when all three cylinders ran.
+class LiveMonitor:
+    """``--monitor``: the run record rewritten about every :data:`LIVE_PERIOD` s of wall time
+    while the run goes, and ``msplab monitor --follow`` in a child process re-rendering the page.
 
-    The attitude reference is the forward kinematics of the stroke references the platform
-    was given (what those strokes show), not the file's own heave/pitch/roll columns, which
-    nothing forces to agree with its strokes.
-
-    A reference buffer runs the platform ``buffer`` s behind the file; the reference is
-    delayed by as much before scoring. Metrics start ``skip`` s in (the move from where the
-    platform stood to the reference's start is not tracking) when the run is long enough.
+    Rendering a figure takes a few hundred ms; in a child process it does not hold up the
+    100 Hz loop (the record is written in a few ms, atomically).
     """
-    lag = int(round(buffer / SAMPLE_TIME))
-    y = platform_log(log)[0].x
-    n = len(y)
 
-    def delayed(r):
-        r = np.asarray(r, float)[:n]
-        return np.concatenate([np.full(lag, r[0]), r[: n - lag]]) if lag else r
+    def __init__(self, record: str, page: str, args: argparse.Namespace) -> None:
+        from msplab.views.monitor import FORMATS
 
-    # Scenario-length runs skip the start; runs too short for it plus the delay search do not.
-    start = int(round(skip / SAMPLE_TIME)) if n * SAMPLE_TIME >= skip + MAX_DELAY + 1.0 else 0
-    out = {f"p{c}": axis_summary(f"p{c}", y[:, i], delayed(log.r[-n:, i]), start) for i, c in enumerate(log.cylinders)}
-    if tuple(log.cylinders) == (1, 2, 3):
-        shown = kinematics.forward(*y.T, geometry=params.geometry)
-        wanted = kinematics.forward(*np.asarray(log.r[-n:], float).T, geometry=params.geometry)
-        for axis in ("heave", "pitch", "roll"):
-            out[axis] = axis_summary(axis, getattr(shown, axis), delayed(getattr(wanted, axis)), start)
-    return out
+        if Path(page).suffix.lower() not in FORMATS:
+            raise CliError(f"--monitor {page}: the page is {', '.join(FORMATS)}")
+        if Path(record).suffix != ".npz":
+            raise CliError(f"--record {record}: a run record is a .npz file")
+        self.record, self.page, self.last = record, page, time.monotonic()
+        params = ["--params-file", args.params_file] if args.params_file else ["--params", args.params]
+        Path(record).unlink(missing_ok=True)
+        self.child = subprocess.Popen(
+            [sys.executable, "-m", "msplab.cli", "monitor", record, "--out", page, "--follow", *params],
+            stdout=subprocess.DEVNULL,
+        )
+
+    def observe(self, k: int, log) -> None:
+        """The loop's hook: rewrite the record if :data:`LIVE_PERIOD` s have passed."""
+        if time.monotonic() - self.last >= LIVE_PERIOD and k >= 1:
+            write_run_record(log.trimmed(k + 1), self.record, finished=False)
+            self.last = time.monotonic()
+
+    def abort(self) -> None:
+        """The run failed: end the child."""
+        self.child.kill()
+        self.child.wait()
+
+    def finish(self) -> None:
+        """Wait for the child's last render (the finished record is written)."""
+        try:
+            self.child.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.child.kill()
+            raise CliError(f"--monitor {self.page}: the monitor process did not finish within 60 s") from None
+        if self.child.returncode != 0:
+            raise CliError(f"--monitor {self.page}: the monitor process exited with {self.child.returncode}")
 
 
 def _plot(log, path: str) -> None:

@@ -8,12 +8,17 @@ Every run writes two files:
   ``time_s, u_valve1_V, x1_m, ...``), from the run (:func:`platform_log`) or from a CAN
   log alone (:func:`read_can_log`), so ``msplab identify`` reads either.
 
+A third file, the run record (:func:`write_run_record`, ``.npz``), keeps everything the
+loop logged (references, status bits, events) for ``msplab monitor`` and ``msplab animate``.
+
 Both pair the position measured at t_k with the valve the node held over [t_k, t_k+1),
 which the node reports with its next position (``Position.valve_voltage``).
 """
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -38,8 +43,8 @@ def platform_log(run: RunLog, source: str = "hardware run") -> tuple[Log, int]:
     (Log, int)
         The log (N rows, n cylinders) and the number of held (filled-in) cells.
     """
-    x = _hold(run.y)
-    u = _hold(run.u_applied)
+    x = hold_last(run.y)
+    u = hold_last(run.u_applied)
     held = int(np.isnan(run.y).sum() + np.isnan(run.u_applied).sum())
     first = int(np.argmax(np.all(np.isfinite(x) & np.isfinite(u), axis=1)))
     if not np.all(np.isfinite(x[first])) or not np.all(np.isfinite(u[first])):
@@ -47,8 +52,8 @@ def platform_log(run: RunLog, source: str = "hardware run") -> tuple[Log, int]:
     return Log(t=run.t[first:] - run.t[first], u_valve=u[first:], x=x[first:], source=source), held
 
 
-def _hold(a: np.ndarray) -> np.ndarray:
-    """Forward-fill NaN along axis 0 (leading NaN stay)."""
+def hold_last(a: np.ndarray) -> np.ndarray:
+    """``a`` with each NaN replaced by the last finite value above it (axis 0; leading NaN stay)."""
     out = a.copy()
     for k in range(1, len(out)):
         gap = np.isnan(out[k])
@@ -117,3 +122,71 @@ def read_can_log(path: str | Path, cylinders: Sequence[int] | None = None) -> Lo
     x = np.array([[positions[n][k][0] for n in nodes] for k in rows])
     u = np.array([[positions[n][k + 1][1] for n in nodes] for k in rows])
     return Log(t=(rows - rows[0]) * SAMPLE_TIME, u_valve=u, x=x, source=str(path))
+
+
+RECORD_VERSION = 1
+"""Version of the run record layout (:func:`write_run_record`)."""
+
+
+def write_run_record(run: RunLog, path: str | Path, finished: bool = True) -> None:
+    """Write everything a run did (every :class:`~msplab.hardware.loop.RunLog` field) as ``.npz``.
+
+    This is what ``msplab monitor`` and ``msplab animate`` read; unlike the platform log it
+    keeps the references, the NaN of samples that never arrived and the nodes' status bits.
+    The file is replaced atomically (written beside it, then renamed), so a reader following
+    a live run never sees half a file.
+
+    Parameters
+    ----------
+    run : RunLog
+    path : str or Path
+        ``.npz`` file.
+    finished : bool
+        False while the run is still going (a live record).
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise LogError(f"{path}: a run record is a .npz file")
+    arrays = {name: getattr(run, name) for name in run.__dataclass_fields__ if isinstance(getattr(run, name), np.ndarray)}
+    meta = {"version": RECORD_VERSION, "cylinders": list(run.cylinders), "faults": run.faults,
+            "events": [[float(t), e] for t, e in run.events], "realtime": run.realtime,
+            "finished": finished}
+    tmp = path.with_name(path.name + ".part.npz")
+    np.savez(tmp, meta=np.array(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+
+
+def read_run_record(path: str | Path) -> tuple[RunLog, bool]:
+    """Read a run record (:func:`write_run_record`).
+
+    Returns
+    -------
+    (RunLog, bool)
+        The run and whether it had finished when written.
+
+    Raises
+    ------
+    LogError
+        If the file is not a run record (names the missing field).
+    """
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise LogError(f"{path}: not a run record (.npz from msplab run --record): {err}") from None
+    with data:
+        if "meta" not in data.files:
+            raise LogError(f"{path}: no 'meta' field: not a run record (msplab run --record writes them)")
+        meta = json.loads(str(data["meta"]))
+        if meta.get("version") != RECORD_VERSION:
+            raise LogError(f"{path}: run record version {meta.get('version')!r}; this msplab reads {RECORD_VERSION}")
+        fields = {}
+        for name in RunLog.__dataclass_fields__:
+            if name in ("cylinders", "faults", "events", "realtime"):
+                continue
+            if name not in data.files:
+                raise LogError(f"{path}: field {name!r} missing from the run record")
+            fields[name] = data[name]
+    run = RunLog(cylinders=tuple(meta["cylinders"]), faults=meta["faults"],
+                 events=[(t, e) for t, e in meta["events"]], realtime=bool(meta["realtime"]), **fields)
+    return run, bool(meta["finished"])

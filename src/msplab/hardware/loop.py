@@ -120,6 +120,9 @@ class RunLog:
         Counts of everything that went wrong (interface and loop).
     events : list of (float, str)
         Time-stamped notes (rejections, lock-down, emergency stop).
+    realtime : bool
+        The interface ran at the wall-clock rate (``wall`` and ``busy`` are then timing;
+        in simulated time they only say how fast the twin integrated).
     """
 
     cylinders: tuple
@@ -141,6 +144,7 @@ class RunLog:
     busy: np.ndarray
     faults: dict = field(default_factory=dict)
     events: list = field(default_factory=list)
+    realtime: bool = False
 
     def trimmed(self, n: int) -> "RunLog":
         """The first ``n`` samples (an emergency stop ends a run early)."""
@@ -179,6 +183,7 @@ def run(
     duration: float | None = None,
     stop: Callable[[int, Measurement], bool] | None = None,
     progress: bool = False,
+    observe: Callable[[int, RunLog], None] | None = None,
 ) -> RunLog:
     """Run ``controller`` on ``interface`` along ``reference`` at 100 Hz.
 
@@ -199,6 +204,9 @@ def run(
         ``stop(k, measurement) -> bool``; True triggers the emergency stop.
     progress : bool
         Show a tqdm progress bar.
+    observe : callable or None
+        ``observe(k, log)`` after sample k is written (rows 0..k of ``log`` are filled; the
+        live monitor's hook). It runs inside the sample: keep it short on a real-time link.
 
     Returns
     -------
@@ -242,7 +250,7 @@ def run(
         y=nan.copy(), y_used=nan.copy(), r=ref2[:n_samples].copy(), u=nan.copy(), u_applied=nan.copy(),
         fresh=false.copy(), glitch=false.copy(), timing_violation=false.copy(), watchdog_trip=false.copy(),
         lockdown=false.copy(), estop=false.copy(), rejected=np.zeros(n_samples, bool),
-        wall=np.full(n_samples, np.nan), busy=np.full(n_samples, np.nan),
+        wall=np.full(n_samples, np.nan), busy=np.full(n_samples, np.nan), realtime=interface.realtime,
     )
     counts: Counter = Counter()
     guards = [GlitchGuard() for _ in range(n)]
@@ -317,6 +325,8 @@ def run(
                 log.u[k] = u
                 interface.write(Command(valve=u))
             log.busy[k] = time.perf_counter() - log.wall[k]
+            if observe is not None:
+                observe(k, log)
             if bar is not None:
                 bar.update(1)
         if end == n_samples and stopped_at is None:

@@ -49,6 +49,41 @@ def rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
+def running_rms(e: np.ndarray, window: float, dt: float = SAMPLE_TIME) -> np.ndarray:
+    """Causal running RMS of ``e`` over the last ``window`` s (what an operator sees live).
+
+    Sample k is the RMS of the finite values among ``e[k - W + 1 .. k]``, W = round(window/dt)
+    (fewer at the start); NaN (samples that never arrived) are left out, and a window with no
+    finite value gives NaN.
+
+    Parameters
+    ----------
+    e : array_like, shape (N,) or (N, m)
+        Error per sample (any unit; the result has the same), columns independent.
+    window : float
+        Window length, s (> 0).
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    ndarray, shape of ``e``
+    """
+    e = np.asarray(e, float)
+    w = int(round(window / dt))
+    if w < 1:
+        raise ValueError(f"running_rms: window = {window!r} s is under one sample ({dt:g} s)")
+    ok = np.isfinite(e)
+    pad = [(1, 0)] + [(0, 0)] * (e.ndim - 1)
+    sq = np.pad(np.cumsum(np.where(ok, e * e, 0.0), axis=0), pad)
+    count = np.pad(np.cumsum(ok, axis=0), pad)
+    lo = np.maximum(np.arange(1, e.shape[0] + 1) - w, 0)
+    hi = np.arange(1, e.shape[0] + 1)
+    total, seen = sq[hi] - sq[lo], count[hi] - count[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(seen > 0, np.sqrt(np.maximum(total, 0.0) / seen), np.nan)
+
+
 def _shifted(r: np.ndarray, delay: float, dt: float) -> np.ndarray:
     """``r(t - delay)`` on the sample grid, linear interpolation (held at the first sample)."""
     k = np.arange(r.size, dtype=float)
