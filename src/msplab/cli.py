@@ -15,7 +15,7 @@ from msplab.commands.common import CliError
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
     "demo", "model", "simulate", "scenario", "kinematics", "ship", "node", "run", "identify", "experiment",
-    "monitor", "animate",
+    "monitor", "animate", "console",
 )
 
 

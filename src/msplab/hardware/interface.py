@@ -41,7 +41,8 @@ from msplab.hardware.protocol import (
     unwrap_tick,
 )
 from msplab.models.parameters import Parameters, resolve
-from msplab.platform.slmc import SLMC
+from msplab.platform.controller import ControllerError
+from msplab.platform.slmc import SLMC, SLMCSettings
 
 
 class HardwareError(RuntimeError):
@@ -305,6 +306,8 @@ class FramePlatform(PlatformInterface):
         self._latest: dict[int, tuple[int, float, NodeStatus]] = {}
         self._tick = -1
         self._sync: tuple[int, float] | None = None
+        self.control: dict[int, dict[str, float]] = {}
+        """Per node id, the control variables last sent (phi, c1, c2, V_hi, V_low), from :meth:`activate` on."""
 
     def _next_seq(self, key: str) -> int:
         seq = self._seq[key] % SEQ_MODULUS
@@ -332,9 +335,8 @@ class FramePlatform(PlatformInterface):
         single = self.present == (1,)
         for c in self.cylinders:
             s = SLMC.from_params(self.params, cylinder=None if single else c - 1).settings
-            self._send("ControlUpdate", c, {
-                "phi": s.phi, "c1": s.c1, "c2": s.c2, "V_hi": s.V_hi, "V_low": s.V_low, "mode": int(self.mode),
-            })
+            self.control[c] = {"phi": s.phi, "c1": s.c1, "c2": s.c2, "V_hi": s.V_hi, "V_low": s.V_low}
+            self._send("ControlUpdate", c, {**self.control[c], "mode": int(self.mode)})
             self._send("NodeCommand", c, {"command": NodeCommand.SET_BUFFER, "argument": self.buffer_samples})
             self._send("NodeCommand", c, {"command": NodeCommand.ARM, "argument": 0})
 
@@ -416,6 +418,44 @@ class FramePlatform(PlatformInterface):
             raise CommandError(f"jog({cylinder!r}, {direction!r}): cylinder must be one of {list(self.cylinders)}, direction +1 or -1")
         command = NodeCommand.JOG_EXTEND if direction > 0 else NodeCommand.JOG_RETRACT
         self._send("NodeCommand", cylinder, {"command": command, "argument": 0})
+
+    def send_control(self, cylinder: int, **changes: float) -> None:
+        """Send node ``cylinder`` new control variables (``phi``, ``c1``, ``c2``, ``V_hi``, ``V_low``;
+        the others as last sent), as the thesis's GUI does; after :meth:`activate`.
+
+        Raises
+        ------
+        CommandError
+            For a cylinder not driven, an unknown name, or a value the SLMC does not take.
+        """
+        if cylinder not in self.control:
+            raise CommandError(f"send_control: cylinder {cylinder!r} is not an armed cylinder of {list(self.cylinders)}")
+        unknown = sorted(set(changes) - set(self.control[cylinder]))
+        if unknown:
+            raise CommandError(f"send_control: unknown control variable(s) {unknown}; allowed {sorted(self.control[cylinder])}")
+        values = {**self.control[cylinder], **{k: float(v) for k, v in changes.items()}}
+        try:
+            SLMCSettings(**{k: values[k] for k in ("phi", "c1", "c2", "V_hi", "V_low")})
+        except ControllerError as err:
+            raise CommandError(f"send_control to node {cylinder}: {err}") from None
+        self.control[cylinder] = values
+        self._send("ControlUpdate", cylinder, {**values, "mode": int(self.mode)})
+
+    def set_mode(self, mode: str | Mode) -> None:
+        """Switch every driven node to valve-voltage or reference-position mode (their commands are
+        dropped: the next :meth:`write` must be of the new mode); after :meth:`activate`."""
+        mode = Mode[mode.upper()] if isinstance(mode, str) else Mode(mode)
+        if self.buffer_samples and mode != Mode.REFERENCE:
+            raise CommandError("set_mode: the reference buffer needs reference mode")
+        self.mode = mode
+        for c in self.cylinders:
+            self._send("ControlUpdate", c, {**self.control[c], "mode": int(mode)})
+
+    def zero_encoder(self, cylinder: int) -> None:
+        """Zero node ``cylinder``'s encoder count at its present position."""
+        if cylinder not in self.cylinders:
+            raise CommandError(f"zero_encoder: cylinder {cylinder!r} is not one of {list(self.cylinders)}")
+        self._send("NodeCommand", cylinder, {"command": NodeCommand.ZERO_ENCODER, "argument": 0})
 
     def emergency_stop(self) -> None:
         """Broadcast ``EmergencyStop``: every node closes its valve and latches."""

@@ -86,14 +86,20 @@ def monitor_figure(run: RunLog, params: Parameters, title: str = ""):
     y = hold_last(run.y_used)
     if platform:
         ok = np.all(np.isfinite(y), axis=1)
-        shown = kinematics.forward(*y[ok].T, geometry=params.geometry)
         wanted = kinematics.forward(*np.asarray(run.r[:, :3], float).T, geometry=params.geometry)
+        try:
+            shown = kinematics.forward(*y[ok].T, geometry=params.geometry)
+        except kinematics.WorkspaceError as err:  # beyond the lock-down: no attitude to show
+            shown = None
+            ax["heave"].text(0.01, 0.05, f"attitude not shown: {err}", transform=ax["heave"].transAxes, fontsize=7, c="C3")
         ax["heave"].plot(t, wanted.heave * 1e3, "k--", lw=0.8, label="reference")
-        ax["heave"].plot(t[ok], shown.heave * 1e3, lw=1.0, label="shown")
+        if shown is not None:
+            ax["heave"].plot(t[ok], shown.heave * 1e3, lw=1.0, label="shown")
         ax["heave"].set_ylabel("heave (mm)")
         for name, colour in (("pitch", "C0"), ("roll", "C1")):
             ax["angles"].plot(t, np.degrees(getattr(wanted, name)), "--", c=colour, lw=0.8, label=f"{name} reference")
-            ax["angles"].plot(t[ok], np.degrees(getattr(shown, name)), c=colour, lw=1.0, label=f"{name} shown")
+            if shown is not None:
+                ax["angles"].plot(t[ok], np.degrees(getattr(shown, name)), c=colour, lw=1.0, label=f"{name} shown")
         ax["angles"].set_ylabel("angle (deg)")
     for i, c in enumerate(run.cylinders):
         ax["strokes"].plot(t, run.r[:, i], "--", c=f"C{i}", lw=0.8, label=f"p{c} reference")
@@ -144,7 +150,10 @@ def _table(scores: dict) -> str:
 def monitor_html(run: RunLog, params: Parameters, title: str, finished: bool, png: bytes) -> str:
     """The monitor page: figure (embedded PNG), scores, valve activity, faults and events."""
     n = int(np.isfinite(run.t).sum())
-    scores = run_metrics(run, params) if n >= 2 else {}
+    try:
+        scores = run_metrics(run, params) if n >= 2 else {}
+    except kinematics.WorkspaceError:
+        scores = {}
     valves = valve_metrics(run) if n >= 2 else {}
     refresh = "" if finished else f'<meta http-equiv="refresh" content="{REFRESH}">'
     state = "finished" if finished else f"running (refreshes every {REFRESH} s)"
@@ -162,7 +171,7 @@ td,th{{border:1px solid #999;padding:2px 8px;text-align:right}}img{{max-width:10
 <body><h1>{html.escape(title)}</h1>
 <p>{len(run.cylinders)} cylinder(s) {list(run.cylinders)}, {n} samples ({n * SAMPLE_TIME:.1f} s), {state}.</p>
 <img alt="monitor figure" src="data:image/png;base64,{image}">
-<h2>Tracking (from 3 s on, delay-aligned as fig. 6.9)</h2>{_table(scores) if scores else "<p>too few samples yet</p>"}
+<h2>Tracking (from 3 s on, delay-aligned as fig. 6.9)</h2>{_table(scores) if scores else "<p>no scores: too few samples, or the platform left the workspace</p>"}
 <h2>Valves</h2><table><tr><th>valve</th><th>reversals</th><th>per s</th><th>closed (%)</th></tr>{valve_rows}</table>
 <h2>Faults</h2><table>{faults or "<tr><td>none counted yet</td></tr>"}</table>
 <h2>Events</h2><ul>{events or "<li>none</li>"}</ul>
