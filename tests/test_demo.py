@@ -48,6 +48,7 @@ def test_quick_demo_prints_the_table_and_writes_valid_figures(tmp_path, capsys):
 
 
 @pytest.mark.heavy
+@pytest.mark.skipif(job.data_folder() is None, reason="the shared data folder (Palmer log) is not beside this checkout")
 def test_full_demo_from_a_fresh_clone(tmp_path):
     # a clean clone of the committed tree, run with this environment's packages (nothing downloaded)
     clone = tmp_path / "clone"
