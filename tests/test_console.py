@@ -1,9 +1,10 @@
 """The operator console: its commands reach the nodes, and its emergency stop closes every valve
 within 20 ms as the nodes themselves report it on the bus (not the console's own state).
 
-The e-stop is judged by a separate listener on the same virtual bus: the time from the press to
-the arrival of each node's first ``Position`` frame that shows its estop latch set and its valve
-held at 5 V over the sample before (what the node drove, Position.valve_voltage).
+The e-stop is judged by a separate listener on the same virtual bus
+(:func:`msplab.console.estop_check.node_closures`): the time from the press to the arrival of
+each node's first ``Position`` frame that shows its estop latch set and its valve held at 5 V
+over the sample before (what the node drove, Position.valve_voltage).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from msplab.console.core import Console, ConsoleError
+from msplab.console.estop_check import node_closures
 from msplab.console.server import ConsoleServer
 from msplab.hardware.protocol import NODES, decode
 from msplab.models import kinematics
@@ -64,22 +66,6 @@ def _node_reports(bus: can.BusABC, timeout: float) -> list:
     return out
 
 
-def _estop_times(bus: can.BusABC, press) -> dict[int, float]:
-    """Press (``press()``), then per node the time until its Position shows estop and a closed valve."""
-    while bus.recv(0) is not None:  # drop what came before the press
-        pass
-    t0 = time.perf_counter()
-    press()
-    closed: dict[int, float] = {}
-    end = t0 + 0.5
-    while len(closed) < len(NODES) and time.perf_counter() < end:
-        for when, frame in _node_reports(bus, 0.05):
-            s = frame.signals
-            if frame.node not in closed and s["estop"] and s["valve_voltage"] == 5.0:
-                closed[frame.node] = when - t0
-    return closed
-
-
 def test_estop_closes_every_valve_within_20_ms(tmp_path):
     channel = _channel()
     console = Console("thesis", history=tmp_path / "history.jsonl")
@@ -90,7 +76,7 @@ def test_estop_closes_every_valve_within_20_ms(tmp_path):
         before = _node_reports(listener, 0.1)
         valves = {f.node: f.signals["valve_voltage"] for _, f in before}
         assert set(valves) == set(NODES) and all(v != 5.0 for v in valves.values())  # all open: tracking
-        closed = _estop_times(listener, console.emergency_stop)
+        closed = node_closures(listener, console.emergency_stop)
         assert set(closed) == set(NODES), f"nodes that reported a closed valve: {closed}"
         assert max(closed.values()) < ESTOP_LIMIT, closed
         # and they stay closed, whatever the console's worker does next
@@ -170,7 +156,7 @@ def test_page_and_estop_over_http():
         listener = can.Bus(interface="virtual", channel=channel)
         try:
             time.sleep(0.5)
-            closed = _estop_times(listener, lambda: _post(server.url, "emergency_stop"))
+            closed = node_closures(listener, lambda: _post(server.url, "emergency_stop"))
             assert set(closed) == set(NODES) and max(closed.values()) < ESTOP_LIMIT, closed
             assert _post(server.url, "disarm")["state"] == "connected"
         finally:

@@ -16,9 +16,11 @@ A node's life is a sequence of samples k at t_k = k T (T = 10 ms). Each sample i
     t_k; the valve held over the sample before);
 the command window
     PC frames arrive; each is handled in arrival order and stamped with sample k;
-``end_tick``
+``decide`` (closes the command window) and ``end_tick``
     decide the valve for [t_k, t_{k+1}) and integrate the twin over it (one implicit
-    Euler sample of :meth:`msplab.twin.Twin.step`, its own substeps).
+    Euler sample of :meth:`msplab.twin.Twin.step`, its own substeps); ``end_tick`` alone
+    does both. An ``EmergencyStop`` that arrives after the decision still closes the
+    node's valve for the sample (the real node writes its DAC on receipt).
 
 So the PC's command computed from the position of t_k acts over the same sample (the rig
 updates its DAC on receipt, a millisecond or two after the broadcast, which the 10 ms
@@ -463,6 +465,7 @@ class TwinRig:
         self.counters: Counter = Counter()
         self.history = RigHistory()
         self.tick = -1
+        self._valves: np.ndarray | None = None
         self.present = self.probe(silent)
         self._attitude = None
         if len(self.present) == 3:
@@ -526,11 +529,21 @@ class TwinRig:
             node.set_lockdown(outside)
         return [Frame("LockDown", None, {"active": int(outside)})]
 
-    def end_tick(self) -> None:
-        """Close the command window: decide every valve and integrate the twin one sample."""
-        valves = np.full(self.plant.n, VALVE_CLOSED)
+    def decide(self) -> None:
+        """Close the command window: decide every valve for the sample (once per sample)."""
+        self._valves = np.full(self.plant.n, VALVE_CLOSED)
         for node in self._live():
-            valves[node.node - 1] = node.decide(self.tick)
+            self._valves[node.node - 1] = node.decide(self.tick)
+
+    def end_tick(self) -> None:
+        """Integrate the twin one sample (deciding the valves first if :meth:`decide` was not
+        called); a node e-stopped since the decision closes its valve at once."""
+        if self._valves is None:
+            self.decide()
+        valves, self._valves = self._valves, None
+        for node in self._live():
+            if node.estop and node.valve != VALVE_CLOSED:
+                node.valve = valves[node.node - 1] = VALVE_CLOSED
         self.history.t.append(self.tick * SAMPLE_TIME)
         self.history.x.append(self.plant.state[0 : 4 * self.plant.n : 4])
         self.history.valve.append(valves.copy())
