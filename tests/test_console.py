@@ -152,6 +152,9 @@ def test_page_and_estop_over_http():
         with pytest.raises(urllib.error.HTTPError) as err:
             _post(server.url, "arm")
         assert err.value.code == 400 and "not connected" in json.loads(err.value.read())["error"]
+        with pytest.raises(urllib.error.HTTPError) as err:
+            _post(server.url, "reference_sine", bias=0.6)
+        assert err.value.code == 400 and "missing a required argument" in json.loads(err.value.read())["error"]
         _tracking(console, channel)
         listener = can.Bus(interface="virtual", channel=channel)
         try:
@@ -182,3 +185,14 @@ def test_page_shows_the_nodes_in_headless_chromium(tmp_path):
         np.testing.assert_allclose(strokes, console.strokes, atol=2e-3)  # at rest, disarmed
     finally:
         console.command("disconnect")
+
+
+def test_console_command_line(tmp_path, capsys):
+    from msplab.cli import main
+
+    history = tmp_path / "h.jsonl"
+    assert main(["console", "--port", "0", "--backend", "twin", "--channel", _channel(), "--duration", "0.5",
+                 "--history", str(history)]) == 0
+    assert "msplab console on http://127.0.0.1:" in capsys.readouterr().out
+    assert [json.loads(line)["action"] for line in history.read_text().splitlines()] == ["connect", "disconnect"]
+    assert main(["console", "--port", "70000"]) == 2

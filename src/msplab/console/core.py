@@ -26,13 +26,14 @@ The running RMS per cylinder is that of (reference - stroke) over the last
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -123,11 +124,14 @@ class Console:
         if action not in ACTIONS:
             self._log(action, args, "unknown action")
             raise ConsoleError(f"unknown action {action!r}; allowed: {', '.join(ACTIONS)}")
+        method = getattr(self, action)
         try:
-            getattr(self, action)(**args)
+            inspect.signature(method).bind(**args)
         except TypeError as err:
             self._log(action, args, str(err))
-            raise ConsoleError(f"{action}: {err}") from None
+            raise ConsoleError(f"{action}: {err}; arguments: {list(inspect.signature(method).parameters)}") from None
+        try:
+            method(**args)
         except (ConsoleError, CommandError, HardwareError, ValueError, OSError) as err:
             self._log(action, args, str(err))
             raise ConsoleError(f"{action}: {err}") from None
@@ -392,9 +396,8 @@ class Console:
             }
 
 
-ACTIONS: dict[str, Callable] = {
-    name: getattr(Console, name)
-    for name in ("connect", "disconnect", "arm", "disarm", "set_initial", "reference_file", "reference_sine", "engage",
-                 "disengage", "control", "zero_encoders", "raw_valve", "zero_valves", "emergency_stop")
-}
-"""Operator commands by name (the page's buttons)."""
+ACTIONS = (
+    "connect", "disconnect", "arm", "disarm", "set_initial", "reference_file", "reference_sine", "engage",
+    "disengage", "control", "zero_encoders", "raw_valve", "zero_valves", "emergency_stop",
+)
+"""Operator commands (:class:`Console` methods; the page's buttons)."""
