@@ -151,3 +151,35 @@ def test_startup_identification_through_the_interface():
     assert fitted.cylinders[1].V_low == pytest.approx(0.55, abs=0.05)
     assert results[0].linear.fit_percent > 90.0
     assert plant.stale == 0
+
+
+def test_estop_after_the_sample_was_integrated_still_acts_in_it():
+    # A real-time node integrates a sample ahead, when its command window closes. An e-stop that
+    # arrives after that must leave the twin where an e-stop inside the window would have: the
+    # node closes its valve on receipt (thesis 4.1.1), for the sample it arrives in.
+    from msplab.hardware.firmware import TwinRig
+    from msplab.hardware.protocol import Frame, NodeCommand
+
+    def rig_after(estop: str | None) -> TwinRig:
+        """Arm, open every valve at 7 V for one sample; e-stop inside the window, after it, or not."""
+        rig = TwinRig("thesis")
+        rig.begin_tick()
+        for node in (1, 2, 3):
+            rig.deliver(Frame("NodeCommand", node, {"command": NodeCommand.ARM, "argument": 0, "seq": 0}))
+        rig.end_tick()
+        rig.begin_tick()
+        for node in (1, 2, 3):
+            rig.deliver(Frame("ValveCommand", node, {"valve_voltage": 7.0, "seq": 0}))
+        if estop == "early":
+            rig.deliver(Frame("EmergencyStop", None, {"source": 0}))
+        rig.end_tick()
+        if estop == "late":
+            rig.deliver(Frame("EmergencyStop", None, {"source": 0}))
+        return rig
+
+    early, late = rig_after("early"), rig_after("late")
+    np.testing.assert_array_equal(late.plant.state, early.plant.state)
+    np.testing.assert_array_equal(late.history.valve[-1], [5.0, 5.0, 5.0])
+    reports = late.begin_tick()
+    assert all(f.signals["valve_voltage"] == 5.0 and f.signals["estop"] for f in reports if f.name == "Position")
+    assert not np.array_equal(rig_after(None).plant.state, early.plant.state)  # without it the pistons moved

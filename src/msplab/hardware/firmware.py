@@ -16,11 +16,12 @@ A node's life is a sequence of samples k at t_k = k T (T = 10 ms). Each sample i
     t_k; the valve held over the sample before);
 the command window
     PC frames arrive; each is handled in arrival order and stamped with sample k;
-``decide`` (closes the command window) and ``end_tick``
+``end_tick``
     decide the valve for [t_k, t_{k+1}) and integrate the twin over it (one implicit
-    Euler sample of :meth:`msplab.twin.Twin.step`, its own substeps); ``end_tick`` alone
-    does both. An ``EmergencyStop`` that arrives after the decision still closes the
-    node's valve for the sample (the real node writes its DAC on receipt).
+    Euler sample of :meth:`msplab.twin.Twin.step`, its own substeps). An
+    ``EmergencyStop`` that arrives after it, before the next broadcast (a real-time node
+    integrates ahead), still acts in sample k: the node closes its valve on receipt, and the
+    sample is integrated again with it closed.
 
 So the PC's command computed from the position of t_k acts over the same sample (the rig
 updates its DAC on receipt, a millisecond or two after the broadcast, which the 10 ms
@@ -465,7 +466,8 @@ class TwinRig:
         self.counters: Counter = Counter()
         self.history = RigHistory()
         self.tick = -1
-        self._valves: np.ndarray | None = None
+        self._integrated = False  # end_tick has integrated the current sample
+        self._before: np.ndarray | None = None  # the twin's state at the start of the integrated sample
         self.present = self.probe(silent)
         self._attitude = None
         if len(self.present) == 3:
@@ -492,6 +494,8 @@ class TwinRig:
         if frame.node is None:
             for node in self._live():
                 node.handle(frame, self.tick)
+            if frame.name == "EmergencyStop" and self._integrated:
+                self._close_integrated_sample()
         elif frame.node in self.present:
             self.nodes[frame.node - 1].handle(frame, self.tick)
         else:
@@ -504,6 +508,7 @@ class TwinRig:
     def begin_tick(self) -> list[Frame]:
         """Start the next sample: lock-down check and the nodes' ``Position`` frames."""
         self.tick += 1
+        self._integrated = False
         x = self.plant.state[0 : 4 * self.plant.n : 4]
         frames = []
         counts = {}
@@ -529,25 +534,31 @@ class TwinRig:
             node.set_lockdown(outside)
         return [Frame("LockDown", None, {"active": int(outside)})]
 
-    def decide(self) -> None:
-        """Close the command window: decide every valve for the sample (once per sample)."""
-        self._valves = np.full(self.plant.n, VALVE_CLOSED)
-        for node in self._live():
-            self._valves[node.node - 1] = node.decide(self.tick)
-
     def end_tick(self) -> None:
-        """Integrate the twin one sample (deciding the valves first if :meth:`decide` was not
-        called); a node e-stopped since the decision closes its valve at once."""
-        if self._valves is None:
-            self.decide()
-        valves, self._valves = self._valves, None
+        """Close the command window: decide every valve and integrate the twin one sample."""
+        valves = np.full(self.plant.n, VALVE_CLOSED)
         for node in self._live():
-            if node.estop and node.valve != VALVE_CLOSED:
-                node.valve = valves[node.node - 1] = VALVE_CLOSED
+            valves[node.node - 1] = node.decide(self.tick)
         self.history.t.append(self.tick * SAMPLE_TIME)
         self.history.x.append(self.plant.state[0 : 4 * self.plant.n : 4])
         self.history.valve.append(valves.copy())
         self.history.last_command.append(np.array([n.last_command_tick for n in self.nodes]))
         self.history.lockdown.append(self.lockdown)
+        self._before = self.plant.state
+        self.plant.step(valves)
+        self._integrated = True
+
+    def _close_integrated_sample(self) -> None:
+        """An ``EmergencyStop`` after :meth:`end_tick` (a real-time node integrates the sample
+        ahead, at the end of the command window): the node closes its valve on receipt, so the
+        sample is integrated again from its start with the e-stopped valves closed."""
+        valves = self.history.valve[-1].copy()
+        for node in self._live():
+            if node.estop:
+                node.valve = valves[node.node - 1] = VALVE_CLOSED
+        if np.array_equal(valves, self.history.valve[-1]):
+            return
+        self.history.valve[-1] = valves
+        self.plant.reset(self._before)
         self.plant.step(valves)
 

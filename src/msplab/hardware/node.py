@@ -17,8 +17,8 @@ Clocks
 ``realtime``
     Samples on ``time.perf_counter`` deadlines every 10 ms; the command window closes
     :data:`COMMAND_WINDOW` after the broadcast. Frames arriving later count for the next
-    sample, but an ``EmergencyStop`` closes the valve for the present one until the twin
-    integrates it, :data:`INTEGRATION_LEAD` before the next broadcast.
+    sample, except an ``EmergencyStop``, which closes the valves for the present one
+    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again).
 
 Either way a ``Probe`` is answered at once with ``NodeList`` and an ``EmergencyStop`` acts
 in the sample it arrives in. Frames that are not protocol messages are counted (the
@@ -39,9 +39,6 @@ from msplab.hardware.protocol import Frame
 
 COMMAND_WINDOW = 5.0e-3
 """Real time: how long after its broadcast a node takes PC commands for the same sample, s."""
-INTEGRATION_LEAD = 2.0e-3
-"""Real time: the twin integrates the sample this long before the next broadcast, s (an
-``EmergencyStop`` arriving up to then closes the valve for the sample)."""
 CLOCKS = ("lockstep", "realtime")
 """Clock choices of :class:`TwinNode`."""
 
@@ -116,8 +113,6 @@ class TwinNode:
             while not self._stop.is_set() and (give_up is None or deadline < give_up):
                 self._broadcast(self.rig.begin_tick())
                 self._drain(deadline + COMMAND_WINDOW)
-                self.rig.decide()
-                self._drain(deadline + SAMPLE_TIME - INTEGRATION_LEAD)  # an e-stop here still acts in this sample
                 self.rig.end_tick()
                 deadline += SAMPLE_TIME
                 self._drain(deadline)
