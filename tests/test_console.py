@@ -114,6 +114,9 @@ def test_commands_reach_the_nodes():
         assert _wait(lambda: console.strokes[0] > 0.65)  # and it moves out
         console.command("zero_valves")
         assert _wait(lambda: all(s.valve == 5.0 for s in console.status))
+        console.command("set_initial", strokes=[0.6, 0.6, 0.6])  # back to holding, in reference mode
+        assert console.state == "hold" and _wait(lambda: all(s.mode == 1 for s in console.status))
+        assert _wait(lambda: abs(console.strokes[0] - 0.6) < 0.01)
         with pytest.raises(ConsoleError, match=r"\[0, 10\] V"):
             console.command("raw_valve", node=1, voltage=11.0)
         # engaging far from the reference's start is refused with what to do

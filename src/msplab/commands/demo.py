@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +53,34 @@ ANIMATION_FPS = 5.0
 """Frames per second of the demo's animation."""
 
 
+class _Stages:
+    """The demo's stages: a tqdm bar on a terminal, and each stage's wall time (s) in ``seconds``."""
+
+    COUNT = 5
+
+    def __init__(self, show: bool) -> None:
+        self.bar = tqdm(total=self.COUNT, unit="stage", disable=not show, leave=False)
+        self.seconds: dict[str, float] = {}
+        self._name, self._start = None, 0.0
+
+    def start(self, name: str) -> None:
+        """End the stage in hand and start ``name``."""
+        self._end()
+        self._name, self._start = name, time.perf_counter()
+        self.bar.set_description(name)
+
+    def _end(self) -> None:
+        if self._name is not None:
+            self.seconds[self._name] = time.perf_counter() - self._start
+            self.bar.update()
+
+    def close(self) -> None:
+        """End the last stage."""
+        self._end()
+        self._name = None
+        self.bar.close()
+
+
 def _demo(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     out = Path(args.out)
@@ -61,12 +90,14 @@ def _demo(args: argparse.Namespace) -> int:
     palmer = folder / job.PALMER if folder is not None else None
     if palmer is not None and not palmer.is_file():
         raise CliError(f"--data {args.data}: no {job.PALMER} there")
-    stages = tqdm(total=5, unit="stage", disable=not show_progress(args), leave=False)
-    stages.set_description("thesis experiments")
+    stages = _Stages(show_progress(args))
+    stages.start("thesis experiments")
     summary, text = _thesis(params, out, lengths)
-    stages.update()
     summary["job"], lines = _job(params, out, lengths, palmer, stages, show_progress(args))
     stages.close()
+    summary["seconds"] = stages.seconds
+    lines.append("  wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.seconds.items())
+                 + f"; total {sum(stages.seconds.values()):.0f} s")
     summary["figures"] += summary["job"].pop("figures")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for f in summary["figures"]:
@@ -159,7 +190,7 @@ def _job(params, out: Path, lengths: dict, palmer: Path | None, stages, progress
 
     result: dict = {"figures": [], "controllers": list(job.demo_controllers())}
     lines = ["", "the whole job through the hardware interface (twin behind the nodes' firmware):"]
-    stages.set_description("ship-motion references")
+    stages.start("ship-motion references")
     refs = job.references(palmer, lengths["sea_s"])
     if palmer is None:
         lines.append(f"  WARNING: the Palmer log ({job.PALMER}) was not found: synthetic sea only (give --data)")
@@ -171,8 +202,7 @@ def _job(params, out: Path, lengths: dict, palmer: Path | None, stages, progress
         result["references"][name] = prep.summary()
         lines.append(f"  reference {name}: {prep.reference.time[-1]:.0f} s from {prep.motion.source}, high-pass "
                      f"{prep.highpass.pass_edge:.3f} Hz, heave scale {prep.heave_scale:.3f}")
-    stages.update()
-    stages.set_description("start-up identification")
+    stages.start("start-up identification")
     identified, results, stale = job.identify(params, lengths["random_s"])
     result["identification"] = []
     for r in results:
@@ -196,8 +226,7 @@ def _job(params, out: Path, lengths: dict, palmer: Path | None, stages, progress
     missing = [c for c in job.DEMO_CONTROLLERS if c not in result["controllers"]]
     if missing:
         lines.append(f"  not in this build (not registered with make_controller): {', '.join(missing)}")
-    stages.update()
-    stages.set_description("tracking runs")
+    stages.start("tracking runs")
     runs = []
     for name in result["controllers"]:
         for ref_name, prep in refs.items():
@@ -211,8 +240,7 @@ def _job(params, out: Path, lengths: dict, palmer: Path | None, stages, progress
         lines.append(f"  WARNING: {t.controller} on {t.reference}: {t.row()['rejected']} rejected samples, "
                      f"{t.row()['lockdowns']} lock-downs" + (", left the workspace: no scores" if t.metrics is None
                                                             else ": its scores are not tracking alone"))
-    stages.update()
-    stages.set_description("monitor pages and animation")
+    stages.start("monitor pages and animation")
     for t in runs:
         stem = f"{t.controller}-{t.reference}"
         write_run_record(t.log, out / f"run-{stem}.npz")
@@ -225,7 +253,6 @@ def _job(params, out: Path, lengths: dict, palmer: Path | None, stages, progress
     result["figures"].append(str(out / "animation.gif"))
     lines.append(f"  monitor page {page.name}, animation animation.gif ({frames} frames, "
                  f"{first.controller} on {first.reference}), monitor-*.png per run")
-    stages.update()
     return result, lines
 
 

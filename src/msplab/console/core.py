@@ -194,7 +194,8 @@ class Console:
             self.armed, self.state = False, "connected"
 
     def set_initial(self, strokes: list[float]) -> None:
-        """Strokes to hold (m, three values in the stroke) while not tracking."""
+        """Strokes to hold (m, three values in the stroke) while not tracking; armed, the platform
+        goes there at once (from tracking or valve mode too)."""
         s = np.asarray(strokes, float)
         stroke = self.params.actuator.stroke
         if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s < 0) or np.any(s > stroke):
@@ -205,7 +206,8 @@ class Console:
             raise ConsoleError(f"initial strokes {strokes!r}: {err}") from None
         with self._lock:
             self.initial = s
-            if self.state == "tracking":
+            if self.armed and self.state in ("tracking", "valve"):  # back to holding, at these strokes
+                self._reference_mode()
                 self.state = "hold"
 
     def reference_file(self, path: str) -> None:
