@@ -165,19 +165,19 @@ def _thesis(params, out: Path, lengths: dict) -> tuple[dict, list[str]]:
     summary["figures"].append(str(out / "platform-ship.png"))
 
     text = [
-            f"digital twin ({params.name})",
-            f"  linear model: k = {lin.k:.0f} N/m, wn = {lin.wn:.2f} rad/s, zeta = {lin.zeta:.3f}",
-            f"  step u = +0.5 V: Kv = {summary['Kv_step_+0.5V']:.3f} m/(V s)   (thesis 0.65)",
-            f"  step u = -0.5 V: Kv = {summary['Kv_step_-0.5V']:.3f} m/(V s)",
-            f"  ramp offsets: V_hi = {summary['V_hi']:.3f} V, V_low = {summary['V_low']:.3f} V   (thesis 0.59, 0.78)",
-            f"  SLMC, 1.2 rad/s sine: aligned RMS {summary['sine-1.2']['rms_aligned_mm']:.2f} mm, "
-            f"lag {summary['sine-1.2']['delay_s'] * 1e3:.0f} ms   (thesis 1.6 mm, 140 ms)",
-            "  platform on ship motion, aligned RMS: heave {:.2f} mm, pitch {:.2f} deg, roll {:.2f} deg"
-            "   (thesis 5.88 mm, 0.13 deg, 0.12 deg)".format(
-                summary["platform-ship"]["heave"]["rms_aligned_mm"],
-                summary["platform-ship"]["pitch"]["rms_aligned_deg"],
-                summary["platform-ship"]["roll"]["rms_aligned_deg"],
-            ),
+        f"digital twin ({params.name})",
+        f"  linear model: k = {lin.k:.0f} N/m, wn = {lin.wn:.2f} rad/s, zeta = {lin.zeta:.3f}",
+        f"  step u = +0.5 V: Kv = {summary['Kv_step_+0.5V']:.3f} m/(V s)   (thesis 0.65)",
+        f"  step u = -0.5 V: Kv = {summary['Kv_step_-0.5V']:.3f} m/(V s)",
+        f"  ramp offsets: V_hi = {summary['V_hi']:.3f} V, V_low = {summary['V_low']:.3f} V   (thesis 0.59, 0.78)",
+        f"  SLMC, 1.2 rad/s sine: aligned RMS {summary['sine-1.2']['rms_aligned_mm']:.2f} mm, "
+        f"lag {summary['sine-1.2']['delay_s'] * 1e3:.0f} ms   (thesis 1.6 mm, 140 ms)",
+        "  platform on ship motion, aligned RMS: heave {:.2f} mm, pitch {:.2f} deg, roll {:.2f} deg"
+        "   (thesis 5.88 mm, 0.13 deg, 0.12 deg)".format(
+            summary["platform-ship"]["heave"]["rms_aligned_mm"],
+            summary["platform-ship"]["pitch"]["rms_aligned_deg"],
+            summary["platform-ship"]["roll"]["rms_aligned_deg"],
+        ),
     ]
     return summary, text
 
