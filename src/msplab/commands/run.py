@@ -12,6 +12,7 @@ of faults seen.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -39,7 +40,9 @@ from msplab.hardware.scores import run_metrics
 from msplab.platform import controller_names, make_controller
 from msplab.platform.ship_io import read_reference
 
-LIVE_PERIOD = 1.0
+MONITOR_NICENESS = 19
+"""``--monitor``: the rendering child runs this much nicer than the loop (it must not take its CPU)."""
+LIVE_PERIOD = 2.0
 """``--monitor``: the live run record is rewritten about this often, s of wall time."""
 ONBOARD = "onboard"
 """``--controller`` value for the nodes' own SLMC (reference-position mode)."""
@@ -144,7 +147,8 @@ class LiveMonitor:
     while the run goes, and ``msplab monitor --follow`` in a child process re-rendering the page.
 
     Rendering a figure takes a few hundred ms; in a child process it does not hold up the
-    100 Hz loop (the record is written in a few ms, atomically).
+    100 Hz loop (the record is written in a few ms, atomically), and it runs at a lower
+    priority (:data:`MONITOR_NICENESS`).
     """
 
     def __init__(self, record: str, page: str, args: argparse.Namespace) -> None:
@@ -159,7 +163,7 @@ class LiveMonitor:
         Path(record).unlink(missing_ok=True)
         self.child = subprocess.Popen(
             [sys.executable, "-m", "msplab.cli", "monitor", record, "--out", page, "--follow", *params],
-            stdout=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, preexec_fn=lambda: os.nice(MONITOR_NICENESS),
         )
 
     def observe(self, k: int, log) -> None:

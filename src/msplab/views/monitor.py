@@ -221,7 +221,8 @@ def follow(record: str | Path, out: str | Path, params: Parameters, interval: fl
         Monitor file.
     params : Parameters
     interval : float
-        Polling period, s.
+        Polling period, s; after a render at least twice the render's time (the page is there
+        to watch, the run's CPU comes first).
     timeout : float
         Give up after this long without a change to the record, s.
 
@@ -234,6 +235,7 @@ def follow(record: str | Path, out: str | Path, params: Parameters, interval: fl
     seen, renders, last_change = None, 0, time.monotonic()
     while True:
         stamp = record.stat().st_mtime_ns if record.exists() else None
+        pause = interval
         if stamp is not None and stamp != seen:
             seen, last_change = stamp, time.monotonic()
             try:
@@ -242,10 +244,13 @@ def follow(record: str | Path, out: str | Path, params: Parameters, interval: fl
                 finished = False  # being replaced this instant: next poll
             else:
                 if int(np.isfinite(run.t).sum()) >= 2:
+                    began = time.monotonic()
                     write_monitor(run, out, params, finished=finished)
                     renders += 1
+                    # rendering takes a second or two of CPU: leave the loop at least twice that
+                    pause = max(interval, 2.0 * (time.monotonic() - began))
                 if finished:
                     return renders
         if time.monotonic() - last_change > timeout:
             return renders
-        time.sleep(interval)
+        time.sleep(pause)
