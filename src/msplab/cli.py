@@ -15,7 +15,7 @@ from msplab.commands.common import CliError
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
     "demo", "model", "simulate", "scenario", "compare", "observe", "kinematics", "ship", "node", "run",
-    "identify", "experiment", "codegen",
+    "identify", "experiment", "codegen", "monitor", "animate", "console",
 )
 
 

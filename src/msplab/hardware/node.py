@@ -17,7 +17,8 @@ Clocks
 ``realtime``
     Samples on ``time.perf_counter`` deadlines every 10 ms; the command window closes
     :data:`COMMAND_WINDOW` after the broadcast. Frames arriving later count for the next
-    sample.
+    sample, except an ``EmergencyStop``, which closes the valves for the present one
+    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again).
 
 Either way a ``Probe`` is answered at once with ``NodeList`` and an ``EmergencyStop`` acts
 in the sample it arrives in. Frames that are not protocol messages are counted (the
