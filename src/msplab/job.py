@@ -162,8 +162,8 @@ class Tracking:
     valves : dict
         :func:`msplab.hardware.scores.valve_metrics`.
     fallbacks : int or None
-        Samples a controller fell back from its own law (its ``fallbacks`` counter, summed
-        over the cylinders); None for controllers that have no fallback (the SLMC).
+        Samples a controller fell back from its own law (its ``fallbacks`` counts by reason,
+        summed over reasons and cylinders); None for controllers that have no fallback (the SLMC).
     """
 
     reference: str
@@ -196,8 +196,8 @@ def track(name: str, bank: CylinderControllers, reference: str, strokes: np.ndar
     """Run ``bank`` on the twin's hardware interface along ``strokes`` (m, (N, 3)) for ``duration`` s."""
     seconds = min(duration, strokes.shape[0] * 0.01)
     log = run(TwinPlatform(params, x0=list(strokes[0])), bank, strokes, seconds, progress=progress)
-    counts = [getattr(c, "fallbacks", None) for c in bank.controllers]
-    fallbacks = None if all(c is None for c in counts) else int(sum(c or 0 for c in counts))
+    counts = [getattr(c, "fallbacks", None) for c in bank.controllers]  # per reason (Counter), or None
+    fallbacks = None if all(c is None for c in counts) else int(sum(sum(c.values()) for c in counts if c))
     try:
         scores = run_metrics(log, params)
     except kinematics.WorkspaceError:
