@@ -218,3 +218,25 @@ def test_auto_nonlinear_on_random_log(name, thesis):
     assert nl.identified, nl.reasons
     # The supply pressure is the rig's (5 bar), not the prior's 7 bar.
     assert nl.estimates["P_supply"] == pytest.approx(spec.supply, rel=0.03)
+
+
+def test_cli_auto_every_cylinder_saves_each_ones_offsets(tmp_path, capsys):
+    # A three-cylinder ramp log: the LuGre rig, the heavy rig, the LuGre rig again (another noise
+    # seed); --cylinder all writes each cylinder's offsets into its entry of `cylinders`.
+    names = ("small", "heavy", "small")
+    logs = [
+        experiments.run(experiments.ramps(amplitude=0.9, stroke=SPECS[n].stroke),
+                        plants.ForeignPlant(SPECS[n], noise_std=1e-4, seed=k), stroke=SPECS[n].stroke)
+        for k, n in enumerate(names)
+    ]
+    three = Log(t=logs[0].t, u_valve=np.hstack([g.u_valve for g in logs]), x=np.hstack([g.x for g in logs]), source="three")
+    path, saved = tmp_path / "three.csv", tmp_path / "fitted.json"
+    write_log(three, path)
+    code = main(["identify", str(path), "--method", "auto", "--cylinder", "all", "--save-params", str(saved), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and [c["cylinder"] for c in out["cylinders"]] == [1, 2, 3]
+    params = load_json(saved)
+    for entry, name in zip(params.cylinders, names):
+        V_hi, V_low = _keys(name)[0]
+        assert entry.V_hi == pytest.approx(V_hi, abs=0.05) and entry.V_low == pytest.approx(V_low, abs=0.05)
+    assert main(["identify", str(path), "--method", "linear", "--cylinder", "all"]) == 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from msplab.commands.common import (
 from msplab.identification import idim, linearfit, load, nonlinear, openloop, pipeline, realdata, steps
 from msplab.hardware.logs import read_can_log
 from msplab.identification.logs import read_log
+from msplab.models.parameters import save_json
 from msplab.models.piston import FRICTION_MODELS
 
 CAN_LOG_SUFFIXES = (".asc", ".blf")
@@ -42,7 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("log", metavar="LOG")
     parser.add_argument("--method", choices=METHODS, required=True)
-    parser.add_argument("--cylinder", type=int, default=1, help="cylinder of a three-cylinder log, 1-3 (default 1)")
+    parser.add_argument(
+        "--cylinder", type=_cylinder, default=1,
+        help="cylinder of a three-cylinder log, 1-3, or 'all' (--method auto: each cylinder in turn; "
+        "--save-params writes each one's offsets into its entry of cylinders) (default 1)",
+    )
     parser.add_argument("--save-params", metavar="FILE", help="write the fitted parameter set as JSON")
     parser.add_argument(
         "--offsets", type=float, nargs=2, metavar=("V_HI", "V_LOW"),
@@ -80,20 +86,15 @@ def _identify(args: argparse.Namespace) -> int:
     if args.method == "load" and realdata.is_zillen(path):
         return _zillen(args, path)
     log = read_can_log(path) if path.suffix.lower() in CAN_LOG_SUFFIXES else read_log(path, params.actuator.stroke)
+    if args.cylinder == "all":
+        if args.method != "auto":
+            raise CliError(f"--cylinder all: only with --method auto (got --method {args.method})")
+        return _auto(args, path, log, params, range(log.n))
     if not 1 <= args.cylinder <= log.n:
         raise CliError(f"--cylinder {args.cylinder}: the log has {log.n} cylinder(s)")
-    log = log.cylinder(args.cylinder - 1)
     if args.method == "auto":
-        result = pipeline.identify(
-            log, params, cylinder=args.cylinder - 1, nonlinear_budget=args.budget, friction=args.friction,
-            supply=args.supply, offsets=_offsets(args),
-        )
-        if args.save_params:
-            from msplab.models.parameters import save_json
-
-            save_json(result.params, args.save_params)
-        emit(args, {"log": str(path), "cylinder": args.cylinder, **result.to_dict()}, result.summary())
-        return 0 if result.identified else NOT_IDENTIFIED
+        return _auto(args, path, log, params, [args.cylinder - 1])
+    log = log.cylinder(args.cylinder - 1)
     if args.method == "step":
         report = steps.fit_steps(log, *(_offsets(args) or (None, None)), stroke=params.actuator.stroke)
     elif args.method == "ramp":
@@ -110,14 +111,57 @@ def _identify(args: argparse.Namespace) -> int:
     if args.save_params:
         if report.params is None:
             raise CliError(f"--save-params: the {args.method} fit gives no parameter set")
-        from msplab.models.parameters import save_json
-
         save_json(report.params, args.save_params)
     out = {"log": str(path), "cylinder": args.cylinder, **report.to_dict()}
     emit(args, out, report.summary())
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
+
+
+def _cylinder(text: str) -> int | str:
+    """``--cylinder``: 1, 2, 3 or ``all``."""
+    if text == "all":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed are 1, 2, 3 and 'all'") from None
+
+
+def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
+    """``--method auto`` on each of ``cylinders`` (0-based); one parameter set for all of them.
+
+    The set is the first cylinder's (its ``linear``, ``control`` and ``actuator``), with every
+    identified cylinder's offsets in its entry of ``cylinders`` (the parameter set has one
+    linear model; each cylinder's K_v, w_n and zeta are in the report).
+    """
+    results = []
+    for i in cylinders:
+        results.append(pipeline.identify(
+            log.cylinder(i), params, cylinder=i, nonlinear_budget=args.budget, friction=args.friction,
+            supply=args.supply, offsets=_offsets(args),
+        ))
+    merged = results[0].params
+    table = list(merged.cylinders)
+    for i, result in zip(cylinders, results):
+        table[i] = result.params.cylinders[i]
+    merged = dataclasses.replace(merged, cylinders=tuple(table))
+    if args.save_params:
+        save_json(merged, args.save_params)
+    identified = all(r.identified for r in results)
+    if len(results) == 1:
+        out = {"log": str(path), "cylinder": cylinders[0] + 1, **results[0].to_dict()}
+        text = results[0].summary()
+    else:
+        out = {
+            "log": str(path), "method": "auto", "identified": identified,
+            "reasons": [f"cylinder {i + 1}: {x}" for i, r in zip(cylinders, results) for x in r.to_dict()["reasons"]],
+            "cylinders": [{"cylinder": i + 1, **r.to_dict()} for i, r in zip(cylinders, results)],
+        }
+        text = "\n".join(f"cylinder {i + 1}\n{r.summary()}" for i, r in zip(cylinders, results))
+    emit(args, out, text)
+    return 0 if identified else NOT_IDENTIFIED
 
 
 def _offsets(args: argparse.Namespace) -> tuple[float, float] | None:
