@@ -36,6 +36,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from msplab.identification.fitting import (
+    CONVERGED,
     OVER_BUDGET,
     FitReport,
     fit_percent,
@@ -141,8 +142,9 @@ def fit_nonlinear(
     fit_mass : bool
         Estimate the moving mass (else it is the prior's, as a user who weighed it gives it).
     starts : int
-        Starts of a multi-start: the first from ``params``, the others with C_v and the
-        friction forces scaled by 0.7 and 1.4 in turn; the best objective is kept.
+        Most starts of a multi-start: the first from ``params``; while a start fails (its solver
+        neither converges nor runs out of budget) the next scales C_v and the friction forces
+        by 0.7, then 1.4; the best objective is kept.
 
     Returns
     -------
@@ -214,8 +216,8 @@ def fit_nonlinear(
         tried.append({"start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations})
         if sol is None or objective < best_objective:
             sol, best_objective = trial, objective
-            if trial.status == OVER_BUDGET:
-                break
+        if trial.status in CONVERGED or trial.status == OVER_BUDGET:
+            break
     iterations = sum(t["iterations"] for t in tried)
     solve_time = budget - max(deadline - time.perf_counter(), 0.0)
     theta = sol.theta * scale

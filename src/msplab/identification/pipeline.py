@@ -8,8 +8,9 @@
    each of :data:`LINEAR_STARTS` and the start with the best fit to the fitting data (not the
    held-out part) is kept;
 4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) with the valve's
-   dead band free, started from the linear one (:func:`nonlinear_start`), under a wall-time
-   budget; the friction law is a choice and the supply pressure is given, logged or fitted.
+   dead band free, started from the linear one (:func:`nonlinear_start`), with up to three
+   starts while one fails, under one wall-time budget; the friction law is a choice and the
+   supply pressure is given, logged or fitted.
 
 What a log supports: a ramp log (valve moving away from 5 V in small monotone increments)
 gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 (and,
@@ -222,7 +223,7 @@ def identify(
     else:
         nl = nonlinear.fit_nonlinear(
             log, nonlinear_start(out, params, lin), budget=nonlinear_budget, valve=True,
-            friction=friction, supply=supply, fit_mass=False, substeps=substeps,
+            friction=friction, supply=supply, fit_mass=False, substeps=substeps, starts=3,
         )
         stages.append(nl)
         if nl.params is not None and nl.identified:
