@@ -161,6 +161,8 @@ def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
         }
         text = "\n".join(f"cylinder {i + 1}\n{r.summary()}" for i, r in zip(cylinders, results))
     emit(args, out, text)
+    if args.plot:
+        _plot_log(args.plot, log.cylinder(cylinders[0]), results[0].stages[-1])
     return 0 if identified else NOT_IDENTIFIED
 
 
