@@ -111,6 +111,7 @@ def fit_nonlinear(
     supply: float | None = None,
     fit_mass: bool = True,
     starts: int = 1,
+    fit_seconds: float | None = None,
 ) -> FitReport:
     """Fit C_v, F_static, F_coulomb, beta, mass and the initial pressures to a one-cylinder log.
 
@@ -141,6 +142,9 @@ def fit_nonlinear(
         when the log has none, to fit it from ``params.actuator.P_supply``.
     fit_mass : bool
         Estimate the moving mass (else it is the prior's, as a user who weighed it gives it).
+    fit_seconds : float or None
+        Fit only the first ``fit_seconds`` (s) of the log, at most the part before the
+        validation tail; everything after the fitted window is held out and simulated.
     starts : int
         Most starts of a multi-start: the first from ``params``; while a start fails (its solver
         neither converges nor runs out of budget) the next scales C_v and the friction forces
@@ -159,6 +163,10 @@ def fit_nonlinear(
     if not 20 <= n_fit <= N:
         raise ValueError(f"validation_fraction = {validation_fraction!r} leaves {n_fit} of {N} samples to fit")
     dt = float(np.median(np.diff(log.t)))
+    if fit_seconds is not None:
+        if not (np.isfinite(fit_seconds) and fit_seconds > 0):
+            raise ValueError(f"fit_seconds = {fit_seconds!r}: must be finite and > 0")
+        n_fit = max(min(n_fit, int(round(fit_seconds / dt))), 20)
     y = log.x[:, 0]
     fit_supply = supply is None and log.p_supply is None
     if supply is not None:

@@ -34,6 +34,8 @@ from msplab.models.parameters import Parameters
 
 LINEAR_STARTS = ((25.0, 0.4), (60.0, 0.3))
 """Start values (w_n rad/s, zeta) of the linear stage."""
+NONLINEAR_SECONDS = 15.0
+"""Window the nonlinear stage fits, s: the cost grows with it; the rest of the log is held out."""
 GENERIC_START = {"Kv": 0.5, "V_hi": 0.5, "V_low": 0.5}
 """Start of the linear stage on a log with neither ramps nor steps (m/(V s), V)."""
 RAMP_STEP = 0.01
@@ -148,6 +150,7 @@ def identify(
     supply: float | None = None,
     substeps: int = 5,
     offsets: tuple[float, float] | None = None,
+    nonlinear_seconds: float | None = NONLINEAR_SECONDS,
 ) -> PipelineResult:
     """Run the stages ``log`` supports (module docstring) and collect the parameter set.
 
@@ -173,6 +176,9 @@ def identify(
     offsets : (float, float) or None
         (V_hi, V_low), V, from a ramp log of the same rig; used in place of stage 1 when the log
         has no ramps.
+    nonlinear_seconds : float or None
+        Stage 4 fits the first this many seconds of the log and holds out the rest (None: the
+        first two thirds, as the linear stage).
     substeps : int
         Implicit-Euler steps per 10 ms sample of stage 4 (5 steps as the twin; 2 runs about
         three times faster, at the cost of the friction bias its docstring gives on twin logs).
@@ -224,6 +230,7 @@ def identify(
         nl = nonlinear.fit_nonlinear(
             log, nonlinear_start(out, params, lin), budget=nonlinear_budget, valve=True,
             friction=friction, supply=supply, fit_mass=False, substeps=substeps, starts=3,
+            fit_seconds=nonlinear_seconds,
         )
         stages.append(nl)
         if nl.params is not None and nl.identified:
