@@ -102,7 +102,7 @@ def test_step_log_gives_every_step(name):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "short steps after a history read K_v 6-9 % low: the chambers' common-mode pressure settles "
+    "short steps after a history read K_v 5-9 % low (key offsets): the chambers' common-mode pressure settles "
     "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
