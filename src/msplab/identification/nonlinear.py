@@ -36,6 +36,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from msplab.identification.fitting import (
+    CONVERGED,
     OVER_BUDGET,
     FitReport,
     fit_percent,
@@ -110,6 +111,7 @@ def fit_nonlinear(
     supply: float | None = None,
     fit_mass: bool = True,
     starts: int = 1,
+    fit_seconds: float | None = None,
 ) -> FitReport:
     """Fit C_v, F_static, F_coulomb, beta, mass and the initial pressures to a one-cylinder log.
 
@@ -140,9 +142,13 @@ def fit_nonlinear(
         when the log has none, to fit it from ``params.actuator.P_supply``.
     fit_mass : bool
         Estimate the moving mass (else it is the prior's, as a user who weighed it gives it).
+    fit_seconds : float or None
+        Fit only the first ``fit_seconds`` (s) of the log, at most the part before the
+        validation tail; everything after the fitted window is held out and simulated.
     starts : int
-        Starts of a multi-start: the first from ``params``, the others with C_v and the
-        friction forces scaled by 0.7 and 1.4 in turn; the best objective is kept.
+        Most starts of a multi-start: the first from ``params``; while a start fails (its solver
+        neither converges nor runs out of budget) the next scales C_v and the friction forces
+        by 0.7, then 1.4; the best objective is kept.
 
     Returns
     -------
@@ -157,6 +163,10 @@ def fit_nonlinear(
     if not 20 <= n_fit <= N:
         raise ValueError(f"validation_fraction = {validation_fraction!r} leaves {n_fit} of {N} samples to fit")
     dt = float(np.median(np.diff(log.t)))
+    if fit_seconds is not None:
+        if not (np.isfinite(fit_seconds) and fit_seconds > 0):
+            raise ValueError(f"fit_seconds = {fit_seconds!r}: must be finite and > 0")
+        n_fit = max(min(n_fit, int(round(fit_seconds / dt))), 20)
     y = log.x[:, 0]
     fit_supply = supply is None and log.p_supply is None
     if supply is not None:
@@ -214,8 +224,8 @@ def fit_nonlinear(
         tried.append({"start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations})
         if sol is None or objective < best_objective:
             sol, best_objective = trial, objective
-            if trial.status == OVER_BUDGET:
-                break
+        if trial.status in CONVERGED or trial.status == OVER_BUDGET:
+            break
     iterations = sum(t["iterations"] for t in tried)
     solve_time = budget - max(deadline - time.perf_counter(), 0.0)
     theta = sol.theta * scale
