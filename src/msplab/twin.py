@@ -19,16 +19,27 @@ CasADi call: the step is lifted with ``mapaccum`` over the substeps and again ov
 samples, so 600 s cost about a second. Each step also reports its Newton residual; a
 sample that did not converge (a hard end-stop impact, say) is redone with ten times the
 substeps, and one that still fails raises :class:`TwinError` naming the sample.
+
+Compiled
+--------
+The sample Function is generated as C and compiled (:mod:`msplab.compiled`), about twice
+as fast as CasADi's virtual machine, with the same numbers. Every actuator and supply
+parameter enters it at run time (:data:`RUNTIME_FIELDS`, :data:`SUPPLY_FIELDS`), so one
+library serves every parameter set of the same structure (number of actuators, shared
+supply or not, substeps, friction law): it is compiled once per machine and cached, and a
+campaign varying mass or friction over thousands of cases compiles nothing.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
+from types import SimpleNamespace
 from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
+from msplab.compiled import BufferedCall, compile_function, compiling_enabled
 from msplab.models.actuator import equilibrium_pressures, rhs_expr
 from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, Parameters, SupplyParameters, resolve
 from msplab.models.supply import line_pressure_derivative_expr
@@ -41,6 +52,17 @@ FINE_FACTOR = 10
 """A sample whose Newton iterations fail is redone with this many times more substeps."""
 RUN_CHUNK = 1000
 """Samples per CasADi call in :meth:`Twin.simulate`: a failed sample wastes at most this many."""
+
+
+RUNTIME_FIELDS: tuple[str, ...] = (
+    "P_supply", "mass_piston", "mass_load", "F_load", "F_static", "F_coulomb", "beta", "Cv",
+    "u_overlap", "u_null", "u_edge", "leak_fraction",
+)
+"""Actuator parameters the compiled sample takes as inputs, in this order per actuator: the
+ones a campaign varies. The others (geometry, gas, smoothing and contact constants) are
+baked into the generated code, whose hash keys the cache."""
+SUPPLY_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SupplyParameters))
+"""Supply-line parameters the sample takes as inputs (a shared supply only)."""
 
 
 class TwinError(RuntimeError):
@@ -95,6 +117,9 @@ class Twin:
         Quantise the measurement to the encoder step.
     seed : int or None
         Seed of the noise generator.
+    compiled : bool
+        Run the sample compiled to C (:mod:`msplab.compiled`, the virtual machine where no
+        compiler is found); False runs it on CasADi's virtual machine.
     """
 
     actuators: Sequence[ActuatorParameters]
@@ -104,6 +129,11 @@ class Twin:
     noise_std: float = 0.0
     quantise: bool = True
     seed: int | None = None
+    compiled: bool = True
+    _compile: bool = field(init=False, repr=False)
+    _theta: np.ndarray = field(init=False, repr=False)
+    _step: BufferedCall = field(init=False, repr=False)
+    _step_fine: BufferedCall = field(init=False, repr=False)
     _sample: ca.Function = field(init=False, repr=False)
     _sample_fine: ca.Function = field(init=False, repr=False)
     _runs: dict = field(init=False, repr=False, default_factory=dict)
@@ -118,8 +148,16 @@ class Twin:
             raise ValueError(f"Twin.substeps = {self.substeps!r}: must be an integer >= 1")
         if not self.noise_std >= 0:
             raise ValueError(f"Twin.noise_std = {self.noise_std!r} m: must be >= 0")
+        self._compile = self.compiled and compiling_enabled()
+        runtime, supply_runtime = (RUNTIME_FIELDS, SUPPLY_FIELDS) if self._compile else ((), ())
+        self._theta = np.array(
+            [float(getattr(a, name)) for a in self.actuators for name in runtime]
+            + ([float(getattr(self.supply, name)) for name in supply_runtime] if self.supply is not None else [])
+        )
         self._sample = self._build_sample(self.substeps)
         self._sample_fine = self._build_sample(self.substeps * FINE_FACTOR)
+        self._step = BufferedCall(self._sample)
+        self._step_fine = BufferedCall(self._sample_fine)
         self._rng = np.random.default_rng(self.seed)
         self.reset()
 
@@ -133,29 +171,53 @@ class Twin:
         """Length of the full state: 4 per actuator, plus the line pressure if shared."""
         return 4 * self.n + (1 if self.supply is not None else 0)
 
-    def _rhs(self, z, u, z_start, h):
-        """The state derivative of all actuators (and the line) for :func:`implicit_euler_sample`."""
-        parts, drawn = [], 0
-        p_line = z[4 * self.n] if self.supply is not None else None
-        for i, params in enumerate(self.actuators):
-            p, _ = params.symbolic()
-            p_s = p_line if p_line is not None else params.P_supply
-            stick = (z_start[4 * i + 1], h)
-            ds, mdot = rhs_expr(z[4 * i : 4 * i + 4], u[i], p_s, p, self.friction, stick)
-            parts.append(ds)
-            drawn = drawn + mdot
+    def _symbols(self) -> tuple[list[SimpleNamespace], SimpleNamespace | None, ca.SX]:
+        """Actuator and supply parameters with the run-time ones as SX symbols, and their column.
+
+        Compiled, :data:`RUNTIME_FIELDS` and :data:`SUPPLY_FIELDS` are symbols (one library
+        for every value); on the virtual machine every value is a number (constant-folded).
+        """
+        fields_a, fields_s = (RUNTIME_FIELDS, SUPPLY_FIELDS) if self._compile else ((), ())
+        spaces, thetas = [], []
+        for params in self.actuators:
+            p, theta = params.symbolic(fields_a)
+            p.mass = p.mass_piston + p.mass_load
+            spaces.append(p)
+            thetas.append(theta)
+        supply = None
         if self.supply is not None:
-            gas, _ = self.actuators[0].symbolic()
-            parts.append(line_pressure_derivative_expr(p_line, drawn, self.supply, gas))
-        return ca.vertcat(*parts)
+            values = {name: getattr(self.supply, name) for name in SUPPLY_FIELDS}
+            symbols = [ca.SX.sym(name) for name in fields_s]
+            values.update(zip(fields_s, symbols))
+            supply = SimpleNamespace(**values)
+            thetas += symbols
+        return spaces, supply, ca.vertcat(*thetas) if thetas else ca.SX(0, 1)
 
     def _build_sample(self, substeps: int) -> ca.Function:
+        spaces, supply, theta = self._symbols()
+
+        def rhs(z, u, z_start, h):
+            """The state derivative of all actuators (and the line)."""
+            parts, drawn = [], 0
+            p_line = z[4 * self.n] if supply is not None else None
+            for i, p in enumerate(spaces):
+                p_s = p_line if p_line is not None else p.P_supply
+                ds, mdot = rhs_expr(z[4 * i : 4 * i + 4], u[i], p_s, p, self.friction, (z_start[4 * i + 1], h))
+                parts.append(ds)
+                drawn = drawn + mdot
+            if supply is not None:
+                parts.append(line_pressure_derivative_expr(p_line, drawn, supply, spaces[0]))
+            return ca.vertcat(*parts)
+
         scale = list(_SCALE) * self.n + ([1.0e5] if self.supply is not None else [])
-        sample = implicit_euler_sample(self._rhs, ca.SX(0, 1), self.n_states, self.n, substeps, scale)
-        z, u = ca.MX.sym("z", self.n_states), ca.MX.sym("u", self.n)
-        return ca.Function(
-            "sample", [z, u], sample(z, u, ca.MX(0, 1)), ["z", "u_valve"], ["z_next", "residual"]
+        sample = implicit_euler_sample(rhs, theta, self.n_states, self.n, substeps, scale)
+        z, u, th = ca.MX.sym("z", self.n_states), ca.MX.sym("u", self.n), ca.MX.sym("theta", theta.numel())
+        supply_tag = "shared" if self.supply is not None else "own"
+        name = f"twin_{self.n}_{supply_tag}_{self.friction.replace('-', '_')}_{substeps}"
+        fun = ca.Function(
+            name, [z, u, th], sample(z, u, th), ["z", "u_valve", "theta"], ["z_next", "residual"]
         )
+        return compile_function(fun) if self._compile else fun
 
     def _run(self, n_samples: int) -> ca.Function:
         """The sample Function lifted over ``n_samples`` samples (cached by length)."""
@@ -204,8 +266,8 @@ class Twin:
             raise ValueError(
                 f"u_valve has shape {np.shape(u_valve)}: expected (N,) or (N, {self.n}) volts"
             )
-        bad = np.argwhere(~np.isfinite(u) | (u < 0.0) | (u > 10.0))
-        if bad.size:
+        if u.size and not (np.isfinite(u).all() and u.min() >= 0.0 and u.max() <= 10.0):
+            bad = np.argwhere(~np.isfinite(u) | (u < 0.0) | (u > 10.0))
             k, i = bad[0]
             raise ValueError(
                 f"u_valve[{k}, {i}] = {float(u[k, i])!r} V: valve commands must be finite and in [0, 10] V"
@@ -220,10 +282,10 @@ class Twin:
 
     def _advance_one(self, z: np.ndarray, u: np.ndarray, where: str = "") -> np.ndarray:
         """One sample from ``z`` under ``u``, redone with finer substeps if Newton failed."""
-        for sample in (self._sample, self._sample_fine):
-            z_next, err = sample(z, u)
-            if float(err) <= _RESIDUAL_TOL:
-                return np.asarray(z_next, float).ravel()
+        for sample in (self._step, self._step_fine):
+            z_next, err = sample(z, u, self._theta)
+            if err[0] <= _RESIDUAL_TOL:
+                return z_next.copy()
         raise TwinError(
             f"implicit step did not converge{where} (residual {float(err):.3g}) "
             f"at u_valve = {u} V, state {z}"
@@ -242,7 +304,7 @@ class Twin:
         k = 0
         while k < n_samples:
             m = min(RUN_CHUNK, n_samples - k)
-            z_run, err = self._run(m)(z[k], u[k : k + m].T)
+            z_run, err = self._run(m)(z[k], u[k : k + m].T, self._theta)
             err = np.asarray(err, float).ravel()
             bad = np.flatnonzero(err > _RESIDUAL_TOL)
             good = bad[0] if bad.size else len(err)
