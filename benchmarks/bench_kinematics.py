@@ -5,8 +5,10 @@ fsolve is timed on an evenly spaced subset (every 20th sample, 3,000 solves) and
 60,000; both start from the thesis's first guess (7.23) and solve (7.18)-(7.20). Each side
 is timed several times and the best run is compared (other load only ever slows a run down);
 medians are printed too. The CasADi
-figure is the default path for 60,000 samples (compiled by CasADi's JIT when a C compiler is
-found; the one-off compile is printed separately); the interpreted path is printed too.
+figure is the default path for 60,000 samples (compiled to C when a C compiler is found;
+the one-off compile is printed separately); the interpreted path is printed too. The first
+call of a process is timed twice on a fresh cache directory: compiling (the first process
+on a machine) and loading the cached library (every later process, issue 12).
 
 Targets (issue 3): forward under 0.2 s and at least 50x faster than the fsolve loop.
 Run: .venv/bin/python benchmarks/bench_kinematics.py
@@ -15,11 +17,14 @@ Run: .venv/bin/python benchmarks/bench_kinematics.py
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 import time
 
 import numpy as np
 from scipy.optimize import fsolve
 
+from msplab import compiled
 from msplab.models import kinematics
 from msplab.models.parameters import preset
 
@@ -51,6 +56,29 @@ def fsolve_loop(strokes: np.ndarray) -> np.ndarray:
     return out
 
 
+def first_calls(strokes: np.ndarray) -> tuple[float, float]:
+    """First ``forward`` of a process (s) on an empty cache (compiles), then on the filled one (loads)."""
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        old = os.environ.get(compiled.CACHE_ENV)
+        os.environ[compiled.CACHE_ENV] = cache
+        try:
+            for _ in range(2):
+                kinematics.forward_chunk_function.cache_clear()  # what a new process starts with
+                kinematics.compiled_forward_chunk_function.cache_clear()
+                t0 = time.perf_counter()
+                kinematics.forward(*strokes)
+                out.append(time.perf_counter() - t0)
+        finally:
+            if old is None:
+                del os.environ[compiled.CACHE_ENV]
+            else:
+                os.environ[compiled.CACHE_ENV] = old
+    kinematics.forward_chunk_function.cache_clear()
+    kinematics.compiled_forward_chunk_function.cache_clear()
+    return out[0], out[1]
+
+
 def main() -> None:
     t = np.arange(N) / 100.0
     heave = kinematics.mid_heave() + 0.4 * np.sin(2 * np.pi * 0.11 * t)
@@ -69,7 +97,8 @@ def main() -> None:
             runs.append(time.perf_counter() - t0)
         return first, runs, shown
 
-    compiled = kinematics.c_compiler() is not None
+    is_compiled = compiled.compiling_enabled()
+    cold, cached = first_calls(strokes) if is_compiled else (float("nan"), float("nan"))
     first, runs, shown = timed(None)  # the default for 60,000 samples
     fast = min(runs)  # best of 7: the least disturbed by other load, as for fsolve below
     error = max(np.abs(shown.heave - heave).max(), np.abs(shown.pitch - pitch).max(), np.abs(shown.roll - roll).max())
@@ -85,10 +114,13 @@ def main() -> None:
     h_fast = shown.heave[::SUBSET] + G.h0
     agree = np.abs(slow_x[0] - h_fast).max()
 
-    mode = f"compiled by CasADi's JIT, chunks of {kinematics.JIT_CHUNK}" if compiled else \
+    mode = f"compiled to C (msplab.compiled), chunks of {kinematics.JIT_CHUNK}" if is_compiled else \
         f"interpreted (no C compiler), chunks of {kinematics.CHUNK}"
     print(f"forward kinematics, {N} samples: CasADi fast_newton {mode}, mapped on {kinematics.THREADS} thread(s)")
-    print(f"  first call (build{' + compile' if compiled else ''} + solve): {first:.3f} s")
+    print(f"  first call (build{' + compile or load' if is_compiled else ''} + solve): {first:.3f} s")
+    if is_compiled:
+        print(f"  first call of a process: {cold:.3f} s on an empty cache (compiles), {cached:.3f} s "
+              f"with the library cached (loads)")
     print(f"  solve: best {fast:.4f} s, median {np.median(runs):.4f} s over {len(runs)} runs (target < 0.2 s)")
     print(f"  interpreted (jit=False, chunks of {kinematics.CHUNK}): best {min(runs_vm):.4f} s")
     print(f"  round-trip error vs the commanded pose: {error:.2e}")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from msplab import compiled
 from msplab.models import kinematics as kin
 from msplab.models.parameters import preset
 
@@ -190,7 +191,7 @@ def test_forward_keeps_the_input_shape():
     assert float(kin.forward(0.6, 0.6, 0.6).heave) == pytest.approx(kin.mid_heave(), abs=1e-12)
 
 
-@pytest.mark.skipif(kin.c_compiler() is None, reason="no C compiler for CasADi's JIT")
+@pytest.mark.skipif(compiled.c_compiler() is None, reason="no C compiler")
 def test_compiled_forward_agrees_with_interpreted():
     rng = np.random.default_rng(9)
     H, pitch, roll = rng.uniform(0.35, 0.85, 1234), rng.uniform(-0.3, 0.3, 1234), rng.uniform(-0.3, 0.3, 1234)

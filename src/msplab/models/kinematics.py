@@ -42,24 +42,22 @@ series with ``Function.map``. The forward problem uses CasADi's ``fast_newton`` 
 from the first guess (7.23) on chunks of samples (one block-diagonal Newton system per
 chunk), mapped over the chunks on :data:`THREADS` threads. Interpreted, 60,000 samples take
 about 0.1 s; from :data:`JIT_MIN_SAMPLES` samples on the chunk solver is compiled once by
-CasADi's JIT (if a C compiler is found) and they take about 0.03-0.05 s
+:mod:`msplab.compiled` (if a C compiler is found; the library is cached across processes,
+so only the first process on a machine pays the compile) and they take about 0.03-0.05 s
 (``benchmarks/bench_kinematics.py``).
 """
 
 from __future__ import annotations
 
-import atexit
 import math
 import os
-import shutil
-import tempfile
-import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
+from msplab.compiled import compile_function, compiling_enabled
 from msplab.models.parameters import PlatformGeometry, preset
 
 STROKE_RANGE = (0.0, 1.2)
@@ -297,45 +295,21 @@ def forward_chunk_function(geometry: PlatformGeometry | None = None, chunk: int 
     return ca.Function("forward_chunk", [strokes], [ca.vertcat(shown(x_sol), worst)], ["strokes"], ["y"])
 
 
-def c_compiler() -> str | None:
-    """The C compiler CasADi's JIT would use (``$CC``, else cc or gcc on the PATH), or None."""
-    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-
-
 @lru_cache(maxsize=8)
 def compiled_forward_chunk_function(geometry: PlatformGeometry | None = None) -> ca.Function:
-    """:func:`forward_chunk_function` of :data:`JIT_CHUNK` samples compiled by CasADi's JIT.
+    """:func:`forward_chunk_function` of :data:`JIT_CHUNK` samples, compiled to C.
 
-    The C code and library go to a private temporary directory removed at exit. Compiling
-    takes about half a second, once per process and geometry.
-
-    Raises
-    ------
-    RuntimeError
-        If no C compiler is found or compiling fails.
+    Through :func:`msplab.compiled.compile_function`: compiled once per machine and
+    geometry (about half a second), then loaded from the cache by every process; the
+    interpreted Function (warned once) where no C compiler is found.
     """
-    compiler = c_compiler()
-    if compiler is None:
-        raise RuntimeError("no C compiler found for CasADi's JIT (set CC, or install cc/gcc)")
-    directory = tempfile.mkdtemp(prefix="msplab_jit_")
-    atexit.register(shutil.rmtree, directory, True)
-    inner = forward_chunk_function(geometry, JIT_CHUNK)
-    strokes = ca.MX.sym("strokes", 3, JIT_CHUNK)
-    opts = {"jit": True, "compiler": "shell", "jit_cleanup": False,
-            "jit_options": {"compiler": compiler, "flags": ["-O2"], "directory": directory, "cleanup": False}}
-    return ca.Function("forward_chunk_jit", [strokes], [inner(strokes)], ["strokes"], ["y"], opts)
+    return compile_function(forward_chunk_function(geometry, JIT_CHUNK))
 
 
 def _forward_solver(geometry: PlatformGeometry | None, n: int, jit: bool | None) -> tuple[ca.Function, int]:
     """The chunk function :func:`forward` uses for ``n`` samples, and its chunk size."""
     if jit is None:
-        jit = n >= JIT_MIN_SAMPLES and c_compiler() is not None
-        if jit:
-            try:
-                return compiled_forward_chunk_function(geometry), JIT_CHUNK
-            except RuntimeError as err:  # compiler present but unusable: run interpreted
-                warnings.warn(f"forward kinematics runs interpreted, JIT failed: {err}", RuntimeWarning, stacklevel=3)
-                jit = False
+        jit = n >= JIT_MIN_SAMPLES and compiling_enabled()
     if jit:
         return compiled_forward_chunk_function(geometry), JIT_CHUNK
     return forward_chunk_function(geometry, CHUNK), CHUNK
