@@ -13,7 +13,9 @@ import sys
 from msplab.commands.common import CliError
 
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
-COMMAND_MODULES = ("demo", "model", "simulate", "scenario", "kinematics", "ship", "node", "run", "identify", "experiment")
+COMMAND_MODULES = (
+    "demo", "model", "simulate", "scenario", "kinematics", "ship", "node", "run", "identify", "experiment", "campaign",
+)
 
 
 class _Parser(argparse.ArgumentParser):

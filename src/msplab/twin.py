@@ -65,6 +65,10 @@ SUPPLY_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SupplyParameters))
 """Supply-line parameters the sample takes as inputs (a shared supply only)."""
 
 
+_SAMPLES: dict[tuple, ca.Function] = {}
+"""Sample Functions built in this process, by structure and baked-in values (see ``Twin._sample_function``)."""
+
+
 class TwinError(RuntimeError):
     """The integration failed (Newton did not converge) at a named sample."""
 
@@ -116,7 +120,11 @@ class Twin:
     quantise : bool
         Quantise the measurement to the encoder step.
     seed : int or None
-        Seed of the noise generator.
+        Seed of the noise generator (encoder noise and lost frames).
+    frame_loss : float
+        Probability that a sample's encoder frame is lost in :meth:`step` (the closed
+        loop): the reading returned is the previous one, as a controller that got no new
+        frame holds its last measurement. In [0, 1).
     compiled : bool
         Run the sample compiled to C (:mod:`msplab.compiled`, the virtual machine where no
         compiler is found); False runs it on CasADi's virtual machine.
@@ -129,6 +137,7 @@ class Twin:
     noise_std: float = 0.0
     quantise: bool = True
     seed: int | None = None
+    frame_loss: float = 0.0
     compiled: bool = True
     _compile: bool = field(init=False, repr=False)
     _theta: np.ndarray = field(init=False, repr=False)
@@ -139,6 +148,7 @@ class Twin:
     _runs: dict = field(init=False, repr=False, default_factory=dict)
     _rng: np.random.Generator = field(init=False, repr=False)
     _state: np.ndarray = field(init=False, repr=False)
+    _last_reading: np.ndarray | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         self.actuators = tuple(self.actuators)
@@ -148,14 +158,16 @@ class Twin:
             raise ValueError(f"Twin.substeps = {self.substeps!r}: must be an integer >= 1")
         if not self.noise_std >= 0:
             raise ValueError(f"Twin.noise_std = {self.noise_std!r} m: must be >= 0")
+        if not 0.0 <= self.frame_loss < 1.0:
+            raise ValueError(f"Twin.frame_loss = {self.frame_loss!r}: must be a probability in [0, 1)")
         self._compile = self.compiled and compiling_enabled()
         runtime, supply_runtime = (RUNTIME_FIELDS, SUPPLY_FIELDS) if self._compile else ((), ())
         self._theta = np.array(
             [float(getattr(a, name)) for a in self.actuators for name in runtime]
             + ([float(getattr(self.supply, name)) for name in supply_runtime] if self.supply is not None else [])
         )
-        self._sample = self._build_sample(self.substeps)
-        self._sample_fine = self._build_sample(self.substeps * FINE_FACTOR)
+        self._sample = self._sample_function(self.substeps)
+        self._sample_fine = self._sample_function(self.substeps * FINE_FACTOR)
         self._step = BufferedCall(self._sample)
         self._step_fine = BufferedCall(self._sample_fine)
         self._rng = np.random.default_rng(self.seed)
@@ -192,6 +204,20 @@ class Twin:
             supply = SimpleNamespace(**values)
             thetas += symbols
         return spaces, supply, ca.vertcat(*thetas) if thetas else ca.SX(0, 1)
+
+    def _sample_function(self, substeps: int) -> ca.Function:
+        """The sample Function, shared by every twin of the same structure and baked-in values."""
+        runtime = set(RUNTIME_FIELDS) if self._compile else set()
+        baked = tuple(
+            tuple((f.name, getattr(a, f.name)) for f in fields(ActuatorParameters) if f.name not in runtime)
+            for a in self.actuators
+        )
+        supply = None if self.supply is None else (() if self._compile else tuple(vars(self.supply).items()))
+        key = (baked, supply, self.friction, substeps, self._compile)
+        fun = _SAMPLES.get(key)
+        if fun is None:
+            fun = _SAMPLES[key] = self._build_sample(substeps)
+        return fun
 
     def _build_sample(self, substeps: int) -> ca.Function:
         spaces, supply, theta = self._symbols()
@@ -243,6 +269,7 @@ class Twin:
             state = 0.6
         state = np.asarray(state, float)
         self._state = state.copy() if state.shape == (self.n_states,) else self.initial_state(state)
+        self._last_reading = None
 
     @property
     def state(self) -> np.ndarray:
@@ -278,7 +305,10 @@ class Twin:
         """Hold ``u_valve`` (V, one per actuator) for one sample; return the measured positions (m)."""
         u = self._check_commands(np.atleast_1d(np.asarray(u_valve, float))[None, :])[0]
         self._state = self._advance_one(self._state, u)
-        return self.measure(self._state[0 : 4 * self.n : 4])
+        if self.frame_loss > 0.0 and self._last_reading is not None and self._rng.random() < self.frame_loss:
+            return self._last_reading.copy()
+        self._last_reading = self.measure(self._state[0 : 4 * self.n : 4])
+        return self._last_reading.copy()
 
     def _advance_one(self, z: np.ndarray, u: np.ndarray, where: str = "") -> np.ndarray:
         """One sample from ``z`` under ``u``, redone with finer substeps if Newton failed."""

@@ -296,12 +296,21 @@ def _valve_summary(u: np.ndarray, start: int) -> dict[str, float]:
     }
 
 
+def _fallbacks(ctrl: Any) -> int | None:
+    """Samples the controller (or the platform's cylinder controllers) fell back; None if none counts them."""
+    counts = [getattr(c, "fallbacks", None) for c in getattr(ctrl, "cylinders", (ctrl,))]
+    counts = [int(c) for c in counts if c is not None]
+    return sum(counts) if counts else None
+
+
 def run_scenario(
     scenario: str | Scenario,
     controller: str = "slmc",
     params: Parameters | str | None = None,
     duration: float | None = None,
     progress: bool = False,
+    plant_params: Parameters | str | None = None,
+    twin_options: dict[str, Any] | None = None,
     **controller_options: Any,
 ) -> ScenarioResult:
     """Run a scenario closed loop on the nonlinear twin and score it.
@@ -319,6 +328,11 @@ def run_scenario(
         Length in s (None: the scenario's); must exceed the metrics' ``skip`` plus 1 s.
     progress : bool
         Show a progress bar.
+    plant_params : Parameters, str or None
+        The twin's parameter set (None: ``params``): the controller is designed on
+        ``params`` and runs on a plant built from this one (robustness campaigns).
+    twin_options : dict or None
+        Passed to the twin (:class:`msplab.twin.Twin`: ``noise_std``, ``seed``, ``frame_loss``).
     **controller_options
         Passed to the controller (e.g. ``friction_function=False``).
 
@@ -328,11 +342,15 @@ def run_scenario(
         ``summary`` holds ``scenario``, ``controller``, ``params``, ``duration_s``,
         ``window_s`` (metrics window), ``axes`` (per axis ``rms_mm``, ``rms_aligned_mm``,
         ``delay_s``, ``peak_mm``, ``peak_aligned_mm``, or ``*_deg`` for pitch and roll),
-        ``valves`` (per valve reversals per second, chatter time and fractions), and for
-        platform runs ``lockdowns``; step scenarios add ``steps`` (overshoot, settling).
+        ``valves`` (per valve reversals per second, chatter time and fractions),
+        ``plant_params`` (the twin's set), ``fallbacks`` (the controller's count of samples
+        it fell back on a simpler law, summed over cylinders; None if it has no fallback), and
+        for platform runs ``lockdowns``; step scenarios add ``steps`` (overshoot, settling).
     """
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     params = resolve(params)
+    plant_params = params if plant_params is None else resolve(plant_params)
+    twin_options = dict(twin_options or {})
     duration = sc.duration if duration is None else duration
     if not (math.isfinite(duration) and duration >= sc.skip + MAX_DELAY + 1.0):
         raise ScenarioError(
@@ -340,13 +358,16 @@ def run_scenario(
             f"(metrics skip {sc.skip:g} s plus the {MAX_DELAY:g} s delay search plus 1 s)"
         )
     if sc.mass_load:
-        params = replace(params, actuator=replace(params.actuator, mass_load=params.actuator.mass_load + sc.mass_load))
+        params, plant_params = (
+            replace(p, actuator=replace(p.actuator, mass_load=p.actuator.mass_load + sc.mass_load))
+            for p in (params, plant_params)
+        )
     t = np.arange(int(round(duration / DT))) * DT
     ref = np.asarray(sc.reference(t, params), float)
     start = int(round(sc.skip / DT))
     if sc.kind == "single":
         ctrl = make_controller(controller, params, **controller_options)
-        plant = twin.single(params)
+        plant = twin.single(plant_params, **twin_options)
         loop = run(ctrl, plant, ref, x0=float(ref[0]), progress=progress, description=sc.name)
         axes = {"x": (loop.y[:, 0], ref)}
         valves = {"x": loop.u_valve[:, 0]}
@@ -354,7 +375,7 @@ def run_scenario(
     else:
         ctrl = PlatformController.from_params(params, controller, **controller_options)
         strokes = ctrl.stroke_references(ref)
-        plant = twin.platform(params)
+        plant = twin.platform(plant_params, **twin_options)
         loop = run(ctrl, plant, ref, x0=strokes[0], progress=progress, description=sc.name)
         if ctrl.lockdowns:
             raise ScenarioError(
@@ -371,6 +392,8 @@ def run_scenario(
         "controller": controller,
         "controller_options": controller_options,
         "params": params.name,
+        "plant_params": plant_params.name,
+        "fallbacks": _fallbacks(ctrl),
         "duration_s": duration,
         "window_s": [start * DT, duration],
         "axes": {name: axis_summary(name, y, r, start) for name, (y, r) in axes.items()},
