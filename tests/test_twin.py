@@ -181,3 +181,21 @@ def test_failed_newton_step_is_redone_finer(thesis, monkeypatch):
     fine = twin.single(thesis, substeps=10).simulate(np.full(300, 10.0), 0.6)
     assert r.x[-1, 0] == pytest.approx(fine.x[-1, 0], abs=1e-6)
     assert abs(r.x[-1, 0] - 1.2) < 1e-3
+
+
+def test_lost_frames_repeat_the_last_reading(thesis):
+    # frame_loss = 0.3: about 30 % of the closed-loop readings repeat the previous one
+    # (binomial over 2000 samples, sd 1 %), the same ones for the same seed; none without it.
+    # Fresh readings carry fresh encoder noise, so only a lost frame repeats exactly.
+    def repeats(**options):
+        tw = twin.single(thesis, quantise=False, noise_std=1e-4, **options)
+        tw.reset(0.6)
+        y = np.array([tw.step(5.0)[0] for _ in range(2000)])
+        return np.diff(y) == 0
+
+    lost = repeats(frame_loss=0.3, seed=4)
+    assert lost.mean() == pytest.approx(0.3, abs=0.04)
+    np.testing.assert_array_equal(lost, repeats(frame_loss=0.3, seed=4))
+    assert not repeats(seed=4).any()
+    with pytest.raises(ValueError, match="frame_loss = 1.0"):
+        twin.single(thesis, frame_loss=1.0)

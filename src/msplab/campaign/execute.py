@@ -24,7 +24,7 @@ from msplab.campaign.results import ResultStore, read
 from msplab.campaign.spec import CampaignSpec, from_json
 from msplab.campaign.variables import CampaignError, plant
 
-FLUSH_ROWS = 50
+FLUSH_ROWS = 10
 """Rows per part file at most."""
 FLUSH_SECONDS = 5.0
 """A part is written at least this often while cases complete, s."""
