@@ -292,3 +292,21 @@ def test_list_parameters(capsys):
     assert main(["campaign", "run", "--list-parameters", "--json"]) == 0
     names = [p["name"] for p in json.loads(capsys.readouterr().out)["parameters"]]
     assert {"mass", "friction_scale", "supply_pressure", "valve_null", "encoder_noise", "frame_loss"} <= set(names)
+
+
+def test_the_documented_campaign_file_reads_as_documented(tmp_path):
+    from msplab.campaign import spec as specs
+
+    doc = specs.__doc__
+    example = doc[doc.index("::") + 2 : doc.index("Flags give")]
+    path = tmp_path / "doc.toml"
+    path.write_text("\n".join(line[4:] for line in example.splitlines()))
+    spec = from_toml(path)
+    assert spec.cases == 200 and spec.seed == 1 and spec.duration == 10.0 and spec.scenarios == ("sine-1.2",)
+    assert spec.controllers == (ControllerSpec("slmc", "slmc-phi250", {"phi": 250.0}),)
+    v = {x.name: x for x in spec.variations}
+    assert (v["mass"].kind, v["mass"].low, v["mass"].high) == ("uniform", 15.0, 25.0)
+    assert (v["supply_pressure"].mean, v["supply_pressure"].std, v["supply_pressure"].low) == (7.0e5, 0.3e5, 6.0e5)
+    assert v["valve_null"].per_cylinder and v["friction_scale"].values == (0.8, 1.0, 1.5)
+    assert n_cases(spec) == 3 * 200
+    assert len(case(spec, 0).values["valve_null"]) == 3

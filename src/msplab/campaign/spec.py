@@ -209,15 +209,13 @@ def variation(name: str, table: dict[str, Any], where: str) -> Variation:
         mean, std = _number(spec["mean"], f"{at}.mean"), _number(spec["std"], f"{at}.std")
         if std <= 0:
             raise CampaignError(f"{at}.std = {std!r}: must be > 0")
-        low = _number(spec["low"], f"{at}.low") if "low" in spec else max(var.low, -math.inf)
-        high = _number(spec["high"], f"{at}.high") if "high" in spec else min(var.high, math.inf)
-        check_value(var, mean, f"{at}.mean: ")
+        low = _number(spec["low"], f"{at}.low") if "low" in spec else var.low
+        high = _number(spec["high"], f"{at}.high") if "high" in spec else var.high
+        for key, x in (("mean", mean), ("low", low), ("high", high)):
+            check_value(var, x, f"{at}.{key}: ")
         if not low <= mean <= high:
             raise CampaignError(f"{at}: mean {mean!r} must lie within [low, high] = [{low!r}, {high!r}]")
-        check_value(var, max(low, var.low), f"{at}.low: ")
-        check_value(var, min(high, var.high), f"{at}.high: ")
-        return Variation(name, kind, low=max(low, var.low), high=min(high, var.high), mean=mean, std=std,
-                         per_cylinder=per_cylinder)
+        return Variation(name, kind, low=low, high=high, mean=mean, std=std, per_cylinder=per_cylinder)
     if not (isinstance(spec, list) and spec):
         raise CampaignError(f"{at} = {spec!r}: must be a non-empty list of values in {var.unit}")
     values = tuple(_number(x, f"{at}[{i}]") for i, x in enumerate(spec))

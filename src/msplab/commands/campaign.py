@@ -7,29 +7,9 @@ import math
 from pathlib import Path
 
 from msplab.campaign.variables import VARIABLES, CampaignError
-from msplab.commands.common import CliError, add_output_options, emit, finite_positive, show_progress
+from msplab.commands.common import CliError, add_output_options, emit, finite_positive, integer_at_least, show_progress
 from msplab.platform.controller import ControllerError
 from msplab.platform.scenarios import ScenarioError
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 1")
-    return value
-
-
-def _case_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a case number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: case numbers start at 0")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,12 +28,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("spec", nargs="?", metavar="SPEC.toml", help="campaign file (TOML)")
     run.add_argument("--scenario", metavar="NAME", help="scenario (see msplab scenario --list)")
     run.add_argument("--controller", metavar="NAME[,NAME]", help="controllers, comma separated (default slmc)")
-    run.add_argument("--cases", type=_positive_int, metavar="N", help="random draws per grid point (default 100)")
+    run.add_argument("--cases", type=integer_at_least(1), metavar="N", help="random draws per grid point (default 100)")
     run.add_argument("--vary", action="append", default=[], metavar="NAME=LOW:HIGH",
                      help="vary NAME uniformly on [LOW, HIGH] in SI units (repeatable; see --list-parameters)")
     run.add_argument("--duration", type=finite_positive, metavar="S", help="run length, s (default: the scenario's)")
-    run.add_argument("--seed", type=int, metavar="N", help="campaign seed (default 0)")
-    run.add_argument("--workers", type=_positive_int, metavar="N", help="LocalCluster worker processes (default: one per core)")
+    run.add_argument("--seed", type=integer_at_least(0), metavar="N", help="campaign seed (default 0)")
+    run.add_argument("--workers", type=integer_at_least(1), metavar="N", help="LocalCluster worker processes (default: one per core)")
     run.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler (tcp://host:port)")
     run.add_argument("--out", metavar="FILE.parquet", help="result file")
     run.add_argument("--resume", action="store_true", help="skip the cases already in --out")
@@ -69,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     rerun = actions.add_parser("rerun", help="run one case again and compare it with its row")
     rerun.add_argument("file", metavar="FILE", help="result file of campaign run")
-    rerun.add_argument("case", type=_case_number, metavar="CASE", help="case number")
+    rerun.add_argument("case", type=integer_at_least(0), metavar="CASE", help="case number")
     add_output_options(rerun, plot=False)
     rerun.set_defaults(func=_rerun)
 

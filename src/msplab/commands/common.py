@@ -47,6 +47,21 @@ def finite_positive(text: str) -> float:
     return value
 
 
+def integer_at_least(minimum: int):
+    """argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be >= {minimum}")
+        return value
+
+    return parse
+
+
 def finite(text: str) -> float:
     """argparse type: a finite number."""
     try:
