@@ -25,6 +25,8 @@ from msplab.campaign.variables import CampaignError, plant
 from msplab.cli import main
 from msplab.platform.scenarios import run_scenario
 
+pytestmark = pytest.mark.xdist_group("processes")  # see tests/test_hw_process.py
+
 DURATION = 6.0
 LABELS = ("slmc", "phi150")
 SPEC_TOML = f"""
@@ -56,7 +58,7 @@ def cluster():
     from distributed import LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as c:
+                      dashboard_address="127.0.0.1:0") as c:
         yield c
 
 

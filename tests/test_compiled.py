@@ -51,6 +51,7 @@ def test_one_library_serves_every_parameter_value(thesis, tmp_path, monkeypatch)
     # Run-time parameters are inputs of the library: another mass compiles nothing; a
     # baked-in value (the stroke) is another library.
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(twin, "_SAMPLES", {})  # what a new process starts with
     twin.single(thesis)
     first = sorted(tmp_path.glob("*.so"))
     assert len(first) == 2  # the sample and its ten-times-finer redo

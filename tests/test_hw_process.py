@@ -25,6 +25,10 @@ from msplab.identification.logs import read_log
 from msplab.platform import make_controller
 from msplab.platform.ship_io import PlatformReference, write_reference
 
+# Real-time across processes: never beside the Dask campaign tests (their worker processes
+# would starve it on 2 cores); xdist runs one group on one worker (--dist loadgroup).
+pytestmark = pytest.mark.xdist_group("processes")
+
 T = np.arange(300) * 0.01
 SINE = 0.6 + 0.2 * np.sin(1.2 * T)[:, None] * np.array([1.0, 0.5, -0.5])
 SERIAL = {"timeout": 0.01}
