@@ -46,19 +46,27 @@ def test_compiled_closed_loop_agrees_with_vm(thesis):
     np.testing.assert_array_equal(out[0].u_valve, out[1].u_valve)
 
 
-@needs_cc
-def test_one_library_serves_every_parameter_value(thesis, tmp_path, monkeypatch):
-    # Run-time parameters are inputs of the library: another mass compiles nothing; a
-    # baked-in value (the stroke) is another library.
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+def test_one_library_serves_every_parameter_value(thesis, monkeypatch):
+    # Run-time parameters are inputs of the library: another mass is the same library (the
+    # same cache key); a baked-in value (the stroke) is another one.
+    monkeypatch.setattr(compiled, "c_compiler", lambda: "/usr/bin/cc")
     monkeypatch.setattr(twin, "_SAMPLES", {})  # what a new process starts with
-    twin.single(thesis)
-    first = sorted(tmp_path.glob("*.so"))
-    assert len(first) == 2  # the sample and its ten-times-finer redo
-    twin.single(dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, mass_load=12.0)))
-    assert sorted(tmp_path.glob("*.so")) == first
-    twin.single(dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, stroke=1.0)))
-    assert len(list(tmp_path.glob("*.so"))) == 4
+    built = []
+    monkeypatch.setattr(twin, "compile_function", lambda fun: built.append(fun) or fun)
+
+    def keys(actuator):
+        built.clear()
+        twin.single(dataclasses.replace(thesis, actuator=actuator))
+        return [compiled.library_path(f)[0] for f in built]
+
+    a = thesis.actuator
+    nominal = keys(a)
+    assert len(nominal) == 2  # the sample and its ten-times-finer redo
+    monkeypatch.setattr(twin, "_SAMPLES", {})
+    assert keys(dataclasses.replace(a, mass_load=12.0, F_static=30.0, P_supply=6e5, u_null=0.1)) == nominal
+    monkeypatch.setattr(twin, "_SAMPLES", {})
+    stroke = keys(dataclasses.replace(a, stroke=1.0))
+    assert len(stroke) == 2 and not set(stroke) & set(nominal)
 
 
 @needs_cc
