@@ -109,3 +109,13 @@ def test_buffered_call_matches_plain_call():
     assert b[0] == pytest.approx(0.14, rel=1e-15)
     with pytest.raises(ValueError, match="sparse"):
         compiled.BufferedCall(ca.Function("s", [x], [ca.SX(3, 3)]))
+
+
+def test_a_process_keeps_a_bounded_number_of_sample_functions(thesis, monkeypatch):
+    # On the virtual machine every value is baked in: a campaign's thousands of plants must
+    # not pile up Functions in a worker.
+    monkeypatch.setattr(twin, "_SAMPLES", {})
+    for k in range(twin.SAMPLE_MEMO + 4):
+        twin.single(dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, mass_load=float(k))),
+                    compiled=False)
+    assert len(twin._SAMPLES) == twin.SAMPLE_MEMO

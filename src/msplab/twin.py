@@ -22,12 +22,19 @@ substeps, and one that still fails raises :class:`TwinError` naming the sample.
 
 Compiled
 --------
-The sample Function is generated as C and compiled (:mod:`msplab.compiled`), about twice
-as fast as CasADi's virtual machine, with the same numbers. Every actuator and supply
-parameter enters it at run time (:data:`RUNTIME_FIELDS`, :data:`SUPPLY_FIELDS`), so one
-library serves every parameter set of the same structure (number of actuators, shared
-supply or not, substeps, friction law): it is compiled once per machine and cached, and a
-campaign varying mass or friction over thousands of cases compiles nothing.
+The sample Function is generated as C and compiled (:mod:`msplab.compiled`): 2-4 times
+as fast as CasADi's virtual machine, and the same numbers to 1e-13 m
+(``benchmarks/bench_twin.py``, ``tests/test_compiled.py``). :meth:`Twin.step` evaluates it
+through CasADi's buffer interface on bound numpy arrays (no DM conversions). The
+parameters a campaign varies (:data:`RUNTIME_FIELDS`: supply pressure, masses, load,
+friction, valve constant and dead band; the shared line's :data:`SUPPLY_FIELDS`) are
+inputs of the compiled sample; the rest (geometry, gas, smoothing and contact constants)
+are baked into the C code. One library thus serves every parameter set that shares the
+structure (number of actuators, shared supply or not, substeps, friction law) and the
+baked-in values: it is compiled once per machine and cached (keyed by the source's hash,
+which holds the baked-in values), and a campaign varying mass or friction over thousands
+of cases compiles nothing. On the virtual machine (``compiled=False``, or no compiler)
+every value is baked in, as before.
 """
 
 from __future__ import annotations
@@ -65,6 +72,8 @@ SUPPLY_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SupplyParameters))
 """Supply-line parameters the sample takes as inputs (a shared supply only)."""
 
 
+SAMPLE_MEMO = 16
+"""Sample Functions a process keeps (least recently used dropped first)."""
 _SAMPLES: dict[tuple, ca.Function] = {}
 """Sample Functions built in this process, by structure and baked-in values (see ``Twin._sample_function``)."""
 
@@ -214,9 +223,12 @@ class Twin:
         )
         supply = None if self.supply is None else (() if self._compile else tuple(vars(self.supply).items()))
         key = (baked, supply, self.friction, substeps, self._compile)
-        fun = _SAMPLES.get(key)
+        fun = _SAMPLES.pop(key, None)
         if fun is None:
-            fun = _SAMPLES[key] = self._build_sample(substeps)
+            fun = self._build_sample(substeps)
+        _SAMPLES[key] = fun  # most recently used last
+        while len(_SAMPLES) > SAMPLE_MEMO:
+            del _SAMPLES[next(iter(_SAMPLES))]
         return fun
 
     def _build_sample(self, substeps: int) -> ca.Function:

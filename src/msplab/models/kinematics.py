@@ -453,9 +453,10 @@ def forward(p1, p2, p3, geometry: PlatformGeometry | None = None, jit: bool | No
     geometry : PlatformGeometry, optional
         Table B.3 (default: the thesis preset).
     jit : bool, optional
-        Run the solver compiled by CasADi's JIT (True), interpreted (False), or decide by
-        size (None: compiled from :data:`JIT_MIN_SAMPLES` samples on if a C compiler is
-        found). The results agree to rounding.
+        Run the solver compiled to C (True; :mod:`msplab.compiled`, cached across
+        processes), interpreted (False), or decide by size (None: compiled from
+        :data:`JIT_MIN_SAMPLES` samples on if a C compiler is found). The results agree to
+        rounding.
 
     Returns
     -------
