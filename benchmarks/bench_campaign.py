@@ -12,6 +12,10 @@ connection to the last row, cluster start-up excluded); the memory of the proces
 3. Peak memory (resident, summed over the tree) of a 2,000-case campaign against a
    100-case one, 2 workers (target: within 20 %).
 
+The machine's 1-minute load average is printed with each figure: on 2 cores shared with
+other work, a load above 2 leaves the second worker less than a core, and the speed-up
+shows it.
+
 Run: .venv/bin/python benchmarks/bench_campaign.py [--cases 200] [--memory-cases 2000]
 """
 
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -42,6 +47,11 @@ def tree_rss(proc: psutil.Process) -> tuple[int, int]:
         except psutil.Error:
             pass
     return sum(sizes), max(sizes, default=0)
+
+
+def load() -> str:
+    """The 1-minute load average, as printed."""
+    return f"load {os.getloadavg()[0]:.1f}"
 
 
 def campaign(args: list[str], out: Path) -> tuple[dict, int, int]:
@@ -99,10 +109,11 @@ def main() -> None:
         tmp = Path(tmp)
         n = ["--cases", str(args.cases)]
         one, _, _ = campaign([*n, "--workers", "1"], tmp / "w1.parquet")
+        load_one = load()
         two, _, _ = campaign([*n, "--workers", "2"], tmp / "w2.parquet")
         speedup = two["cases_per_s"] / one["cases_per_s"]
-        print(f"{args.cases} cases of sine-1.2 (10 s, SLMC): 1 worker {one['cases_per_s']:.2f} cases/s, "
-              f"2 workers {two['cases_per_s']:.2f} cases/s; speed-up {speedup:.2f}x "
+        print(f"{args.cases} cases of sine-1.2 (10 s, SLMC): 1 worker {one['cases_per_s']:.2f} cases/s ({load_one}), "
+              f"2 workers {two['cases_per_s']:.2f} cases/s ({load()}); speed-up {speedup:.2f}x "
               f"(target >= 1.7: {'met' if speedup >= 1.7 else 'NOT met'})")
         address, procs = hand_cluster(tmp, 4)
         try:
@@ -114,7 +125,7 @@ def main() -> None:
                 p.wait(timeout=30)
         print(f"4 hand-started workers (dask scheduler + 4 dask worker, TCP on 127.0.0.1, --scheduler {address}): "
               f"{four['cases_per_s']:.2f} cases/s, {four['workers']} workers, {four['rows']} rows "
-              f"(2 cores: 4 workers share them)")
+              f"(2 cores: 4 workers share them; {load()})")
         small, small_sum, small_one = campaign(["--cases", "100", "--workers", "2"], tmp / "m100.parquet")
         large, large_sum, large_one = campaign(["--cases", str(args.memory_cases), "--workers", "2"],
                                                tmp / "mlarge.parquet")
@@ -123,7 +134,7 @@ def main() -> None:
               f"{args.memory_cases} cases {large_sum / 2**20:.0f} MiB, {100 * growth:+.1f} % "
               f"(target within 20 %: {'met' if abs(growth) <= 0.2 else 'NOT met'}); largest single process "
               f"{small_one / 2**20:.0f} / {large_one / 2**20:.0f} MiB; {large['rows']} rows at "
-              f"{large['cases_per_s']:.2f} cases/s")
+              f"{large['cases_per_s']:.2f} cases/s ({load()})")
 
 
 if __name__ == "__main__":
