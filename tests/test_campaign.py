@@ -200,6 +200,8 @@ def test_failing_cases_are_recorded_and_the_campaign_goes_on(cluster, tmp_path, 
     assert rep["controllers"]["slmc"]["failed"] == sum(impossible)
     assert rep["controllers"]["slmc"]["metrics"]["x.rms_aligned_mm"]["n"] == 8 - sum(impossible)
     assert rep["controllers"]["bad"]["ok"] == 0 and rep["controllers"]["bad"]["metrics"] == {}
+    assert rep["controllers"]["bad"]["errors"]["ControllerError"]["count"] == 8 - sum(impossible)
+    assert rep["controllers"]["slmc"]["errors"]["ParameterError"]["count"] == sum(impossible)
 
 
 def test_report_cli_writes_figures(reference, tmp_path, capsys):

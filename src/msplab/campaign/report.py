@@ -64,7 +64,8 @@ def summarise(table: pa.Table, spec: CampaignSpec) -> dict[str, Any]:
     -------
     dict
         ``cases``, ``scenarios``, ``parameters`` (varied columns), and per controller label
-        under ``controllers``: ``ok``, ``failed``, ``errors`` (message -> count),
+        under ``controllers``: ``ok``, ``failed``, ``errors`` (exception type -> ``count``
+        and an ``example`` message),
         ``failed_cases`` (case, seed), ``metrics`` (name -> ``p5``, ``p50``, ``p95``,
         ``worst``, ``n``), ``worst_cases`` (headline metric -> list of case, seed,
         value and the varied values), ``sensitivity`` (metric -> parameter -> rho).
@@ -80,9 +81,11 @@ def summarise(table: pa.Table, spec: CampaignSpec) -> dict[str, Any]:
     }
     for label in spec.labels:
         ok = _ok_rows(table, label)
-        errors: dict[str, int] = {}
+        errors: dict[str, dict[str, Any]] = {}
         for err in np.asarray(table.column(f"{label}.error").to_pylist(), object)[~ok]:
-            errors[err] = errors.get(err, 0) + 1
+            kind = str(err).split(":", 1)[0]
+            entry_err = errors.setdefault(kind, {"count": 0, "example": err})
+            entry_err["count"] += 1
         entry: dict[str, Any] = {
             "ok": int(ok.sum()), "failed": int((~ok).sum()), "errors": errors,
             "failed_cases": [{"case": cases[i], "seed": seeds[i]} for i in np.flatnonzero(~ok)],
@@ -116,8 +119,8 @@ def text(report: dict[str, Any]) -> str:
              f"{', '.join(p.removeprefix('param.') for p in report['parameters']) or 'nothing'}"]
     for label, entry in report["controllers"].items():
         lines.append(f"{label}: {entry['ok']} ok, {entry['failed']} failed")
-        for err, count in entry["errors"].items():
-            lines.append(f"  {count} x {err}")
+        for kind, err in entry["errors"].items():
+            lines.append(f"  {err['count']} x {kind}, e.g. {err['example']}")
         for name, m in entry["metrics"].items():
             if name in entry["worst_cases"]:
                 lines.append(f"  {name:<26} p5 {m['p5']:8.3f}  p50 {m['p50']:8.3f}  p95 {m['p95']:8.3f}  "
