@@ -314,3 +314,13 @@ def test_the_documented_campaign_file_reads_as_documented(tmp_path):
     assert v["valve_null"].per_cylinder and v["friction_scale"].values == (0.8, 1.0, 1.5)
     assert n_cases(spec) == 3 * 200
     assert len(case(spec, 0).values["valve_null"]) == 3
+
+
+def test_unreachable_scheduler_is_named(tmp_path, capsys, monkeypatch):
+    from msplab.campaign import execute
+
+    monkeypatch.setattr(execute, "CONNECT_TIMEOUT", 1.0)
+    argv = ["campaign", "run", "--scenario", "sine-1.2", "--cases", "2", "--scheduler", "tcp://127.0.0.1:9",
+            "--out", str(tmp_path / "x.parquet")]
+    assert main(argv) == 2
+    assert "--scheduler tcp://127.0.0.1:9: cannot connect" in capsys.readouterr().err

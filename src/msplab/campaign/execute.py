@@ -26,6 +26,8 @@ from msplab.campaign.variables import CampaignError, plant
 
 FLUSH_ROWS = 10
 """Rows per part file at most."""
+CONNECT_TIMEOUT = 20.0
+"""How long to wait for a scheduler, s."""
 FLUSH_SECONDS = 5.0
 """A part is written at least this often while cases complete, s."""
 
@@ -160,7 +162,11 @@ def run_campaign(
     failed = 0
     rows: list[dict] = []
     try:
-        with Client(cluster if cluster is not None else scheduler) as client:
+        try:
+            client = Client(cluster if cluster is not None else scheduler, timeout=CONNECT_TIMEOUT)
+        except OSError as err:
+            raise CampaignError(f"--scheduler {scheduler}: cannot connect ({err})") from None
+        with client:
             n_workers = len(client.scheduler_info()["workers"])
             dashboard = client.dashboard_link if cluster is not None else None
             where = f"LocalCluster, {n_workers} worker processes" if cluster is not None else f"scheduler {scheduler}, {n_workers} workers"
