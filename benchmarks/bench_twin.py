@@ -14,6 +14,7 @@ Run: .venv/bin/python benchmarks/bench_twin.py [--duration S]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -68,7 +69,8 @@ def main() -> None:
               f"(issue-2 target >= {vm_target}: {'met' if rtf_vm >= vm_target else 'NOT met'}), "
               f"ratio {rtf_c / rtf_vm:.2f}; max |x_compiled - x_vm| = {np.max(np.abs(x_c - x_vm)):.1e} m")
         t_c, t_vm = step_time(fast, u), step_time(vm, u)
-        print(f"  Twin.step: compiled {t_c:.0f} us, virtual machine {t_vm:.0f} us, ratio {t_vm / t_c:.2f}")
+        print(f"  Twin.step: compiled {t_c:.0f} us, virtual machine {t_vm:.0f} us, ratio {t_vm / t_c:.2f} "
+              f"(1-minute load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":
