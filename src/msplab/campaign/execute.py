@@ -19,10 +19,12 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
 
+from msplab import twin
 from msplab.campaign.cases import case, flat_values, n_cases
 from msplab.campaign.results import ResultStore, read
 from msplab.campaign.spec import CampaignSpec, from_json
 from msplab.campaign.variables import CampaignError, plant
+from msplab.platform.scenarios import get_scenario, run_scenario
 
 FLUSH_ROWS = 10
 """Rows per part file at most."""
@@ -63,8 +65,6 @@ def run_case(spec_json: str, k: int) -> dict[str, Any]:
     dict
         The row (see :mod:`msplab.campaign.results` for the columns).
     """
-    from msplab.platform.scenarios import run_scenario
-
     start = time.perf_counter()
     spec = _spec(spec_json)
     c = case(spec, k)
@@ -95,9 +95,6 @@ def run_case(spec_json: str, k: int) -> dict[str, Any]:
 
 def _warm_cache(spec: CampaignSpec) -> None:
     """Compile the twins the campaign needs once, here, before the workers load them."""
-    from msplab import twin
-    from msplab.platform.scenarios import get_scenario
-
     kinds = {get_scenario(name).kind for name in spec.scenarios}
     if "single" in kinds:
         twin.single(spec.params)
