@@ -103,7 +103,7 @@ def hand_cluster(directory: Path, n_workers: int) -> tuple[str, list[subprocess.
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=200, help="cases of the speed-up runs (default 200)")
-    parser.add_argument("--memory-cases", type=int, default=2000, help="cases of the large memory run (default 2000)")
+    parser.add_argument("--memory-cases", type=int, default=2000, help="cases of the large memory run (default 2000; 0 skips the memory runs)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -126,6 +126,8 @@ def main() -> None:
         print(f"4 hand-started workers (dask scheduler + 4 dask worker, TCP on 127.0.0.1, --scheduler {address}): "
               f"{four['cases_per_s']:.2f} cases/s, {four['workers']} workers, {four['rows']} rows "
               f"(2 cores: 4 workers share them; {load()})")
+        if args.memory_cases == 0:
+            return
         small, small_sum, small_one = campaign(["--cases", "100", "--workers", "2"], tmp / "m100.parquet")
         large, large_sum, large_one = campaign(["--cases", str(args.memory_cases), "--workers", "2"],
                                                tmp / "mlarge.parquet")
