@@ -41,7 +41,11 @@ BASE = ["--scenario", "sine-1.2", "--controller", "slmc", "--duration", "10",
 def tree_rss(proc: psutil.Process) -> tuple[int, int]:
     """Resident memory of ``proc`` and its descendants: (sum, largest single process), bytes."""
     sizes = []
-    for p in [proc, *proc.children(recursive=True)]:
+    try:
+        family = [proc, *proc.children(recursive=True)]
+    except psutil.Error:  # the command ended while it was read
+        return 0, 0
+    for p in family:
         try:
             sizes.append(p.memory_info().rss)
         except psutil.Error:
