@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import psutil
+import pyarrow.parquet as pq
 
 BIN = Path(sys.executable).parent
 BASE = ["--scenario", "sine-1.2", "--controller", "slmc", "--duration", "10",
@@ -80,6 +81,17 @@ def campaign(args: list[str], out: Path) -> tuple[dict, int, int]:
     return json.loads(stdout), peak[0], peak[1]
 
 
+def busy(summary: dict, out: Path) -> str:
+    """Mean wall time of a case in its worker and the workers' busy fraction, as printed.
+
+    On an idle machine a case takes as long on 2 workers as on 1; if it takes longer, the
+    workers did not get a core each.
+    """
+    walls = pq.read_table(out, columns=["wall_s"]).column("wall_s").to_pylist()
+    share = sum(walls) / (summary["wall_s"] * summary["workers"])
+    return f"mean case {1e3 * sum(walls) / len(walls):.0f} ms in its worker, workers busy {100 * share:.0f} %"
+
+
 def hand_cluster(directory: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
     """``dask scheduler`` and ``n_workers`` ``dask worker`` processes on 127.0.0.1; the address."""
     sched_file = directory / "scheduler.json"
@@ -116,8 +128,9 @@ def main() -> None:
         load_one = load()
         two, _, _ = campaign([*n, "--workers", "2"], tmp / "w2.parquet")
         speedup = two["cases_per_s"] / one["cases_per_s"]
-        print(f"{args.cases} cases of sine-1.2 (10 s, SLMC): 1 worker {one['cases_per_s']:.2f} cases/s ({load_one}), "
-              f"2 workers {two['cases_per_s']:.2f} cases/s ({load()}); speed-up {speedup:.2f}x "
+        print(f"{args.cases} cases of sine-1.2 (10 s, SLMC): 1 worker {one['cases_per_s']:.2f} cases/s ({load_one}; "
+              f"{busy(one, tmp / 'w1.parquet')}), 2 workers {two['cases_per_s']:.2f} cases/s ({load()}; "
+              f"{busy(two, tmp / 'w2.parquet')}); speed-up {speedup:.2f}x "
               f"(target >= 1.7: {'met' if speedup >= 1.7 else 'NOT met'})")
         address, procs = hand_cluster(tmp, 4)
         try:
