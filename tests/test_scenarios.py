@@ -131,3 +131,23 @@ def test_platform_ship_heave_matches_thesis_order():
     the sea is synthetic (the thesis's record is not public), so only the order is held."""
     s = run_scenario("platform-ship").summary
     assert 2.0 <= s["axes"]["heave"]["rms_aligned_mm"] <= 20.0
+
+
+def test_plant_params_change_the_twin_not_the_controller(thesis):
+    # The controller is designed on ``params`` (phi 250), the twin built from
+    # ``plant_params`` (15 kg load, noisy encoder; its phi of 100 must not reach the
+    # controller): the same valve commands as the loop assembled by hand.
+    from dataclasses import replace
+
+    from msplab import twin
+    from msplab.platform.controller import make_controller
+    from msplab.platform.loop import run
+
+    heavy = replace(thesis, actuator=replace(thesis.actuator, mass_load=15.0), control=replace(thesis.control, phi=100.0))
+    result = run_scenario("sine-1.2", "slmc", thesis, 6.0, plant_params=heavy, twin_options={"noise_std": 2e-4, "seed": 5})
+    ref = get_scenario("sine-1.2").reference(np.arange(600) * 0.01, thesis)
+    by_hand = run(make_controller("slmc", thesis), twin.single(heavy, noise_std=2e-4, seed=5), ref, x0=float(ref[0]))
+    np.testing.assert_array_equal(result.loop.u_valve, by_hand.u_valve)
+    nominal = run_scenario("sine-1.2", "slmc", thesis, 6.0)
+    assert np.max(np.abs(nominal.loop.x - result.loop.x)) > 1e-3
+    assert result.summary["plant_params"] == "thesis" and result.summary["fallbacks"] is None
