@@ -14,8 +14,8 @@ from msplab.commands.common import CliError
 
 #: Subcommand modules under msplab.commands; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
-    "demo", "model", "simulate", "scenario", "compare", "observe", "kinematics", "ship", "node", "run",
-    "identify", "experiment", "codegen", "monitor", "animate", "console",
+    "demo", "model", "simulate", "scenario", "compare", "observe", "campaign", "kinematics", "ship", "node",
+    "run", "identify", "experiment", "codegen", "monitor", "animate", "console",
 )
 
 

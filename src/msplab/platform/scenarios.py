@@ -329,7 +329,10 @@ def _margin_violation(y: np.ndarray, stroke: float) -> float:
     return 1e3 * max(0.0, float(lo - np.min(y)), float(np.max(y) - hi))
 
 
-def _hardware_loop(backend: str, ctrl: Any, plant_params: Parameters, ref: np.ndarray, x0, single: bool, progress: bool) -> LoopResult:
+def _hardware_loop(
+    backend: str, ctrl: Any, plant_params: Parameters, ref: np.ndarray, x0, single: bool, progress: bool,
+    twin_options: dict[str, Any],
+) -> LoopResult:
     """Run ``ctrl`` through the hardware loop on the twin (``backend`` "twin" or "can")."""
     from msplab.hardware import loop as hardware_loop
     from msplab.hardware.interface import TwinPlatform
@@ -337,14 +340,14 @@ def _hardware_loop(backend: str, ctrl: Any, plant_params: Parameters, ref: np.nd
     rig = dict(rig_cylinders=1, cylinders=(1,)) if single else {}
     node = None
     if backend == "twin":
-        interface = TwinPlatform(plant_params, x0=x0, **rig)
+        interface = TwinPlatform(plant_params, x0=x0, **rig, **twin_options)
     else:
         from msplab.hardware.can_platform import BusConfig, CanPlatform
         from msplab.hardware.firmware import TwinRig
         from msplab.hardware.node import TwinNode
 
         config = BusConfig("virtual", f"msplab-scenario-{next(_CHANNELS)}")
-        node = TwinNode(config, TwinRig(plant_params, 1 if single else 3, x0=x0), clock="lockstep").start()
+        node = TwinNode(config, TwinRig(plant_params, 1 if single else 3, x0=x0, **twin_options), clock="lockstep").start()
         interface = CanPlatform(config, plant_params, cylinders=(1,) if single else (1, 2, 3), lockstep=True)
     try:
         log = hardware_loop.run(interface, ctrl, ref, progress=progress)
@@ -366,6 +369,7 @@ def run_scenario(
     progress: bool = False,
     plant_params: Parameters | str | None = None,
     backend: str = "loop",
+    twin_options: dict[str, Any] | None = None,
     **controller_options: Any,
 ) -> ScenarioResult:
     """Run a scenario closed loop on the nonlinear twin and score it.
@@ -389,6 +393,8 @@ def run_scenario(
     backend : str
         :data:`BACKENDS`: ``"loop"`` (default), ``"twin"`` or ``"can"`` (through the
         hardware interface, as on the rig).
+    twin_options : dict or None
+        Passed to the twin (:class:`msplab.twin.Twin`: ``noise_std``, ``seed``, ``frame_loss``).
     **controller_options
         Passed to the controller (e.g. ``friction_function=False``).
 
@@ -409,6 +415,7 @@ def run_scenario(
         raise ScenarioError(f"backend {backend!r}: allowed {', '.join(BACKENDS)}")
     params = resolve(params)
     plant = params if plant_params is None else resolve(plant_params)
+    twin_options = dict(twin_options or {})
     duration = sc.duration if duration is None else duration
     if not (math.isfinite(duration) and duration >= sc.skip + MAX_DELAY + 1.0):
         raise ScenarioError(
@@ -429,9 +436,10 @@ def run_scenario(
         strokes = ctrl.stroke_references(ref)
         x0 = strokes[0]
     if backend == "loop":
-        loop = run(ctrl, twin.single(plant) if single else twin.platform(plant), ref, x0=x0, progress=progress, description=sc.name)
+        plant_twin = twin.single(plant, **twin_options) if single else twin.platform(plant, **twin_options)
+        loop = run(ctrl, plant_twin, ref, x0=x0, progress=progress, description=sc.name)
     else:
-        loop = _hardware_loop(backend, ctrl, plant, ref, x0, single, progress)
+        loop = _hardware_loop(backend, ctrl, plant, ref, x0, single, progress, twin_options)
     if single:
         axes = {"x": (loop.y[:, 0], ref)}
         valves = {"x": loop.u_valve[:, 0]}
