@@ -1,11 +1,14 @@
 """The simplified linear model (5.19)-(5.24) against Table B.2 and independent derivations."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
 from scipy import signal
 
 from msplab.models.linear import linear_model
+from msplab.models.parameters import preset
 
 
 def test_k_wn_zeta_of_table_b2(thesis):
@@ -57,3 +60,30 @@ def test_discrete_is_zoh(thesis):
     for _ in range(300):
         x = Ad @ x + Bd * 0.5
     assert x[1, 0] == pytest.approx(0.325, rel=1e-4)
+
+
+def test_stiffness_schedule_matches_the_nonlinear_models_linearisation():
+    """k(x)/k(mid) of :func:`stiffness_scale` against the nonlinear actuator (5.12-5.18)
+    itself: the squared natural frequency of its Jacobian at rest (valve closed, no Coulomb
+    or static friction, chambers at the equilibrium pressures) at x, over that at
+    mid-stroke. An independent path: AD through the chamber and piston equations against
+    the closed form. Agreement to 0.1 %; toward the ends the spring grows more than
+    tenfold, which the mid-stroke model (5.20) cannot show."""
+    import casadi as ca
+
+    from msplab.models.actuator import actuator, equilibrium_pressures
+    from msplab.models.linear import stiffness_scale
+
+    a = dataclasses.replace(preset("thesis").actuator, F_static=0.0, F_coulomb=0.0)
+    ode = actuator(a, friction="smooth").ode
+    s = ca.SX.sym("s", 4)
+    jac = ca.Function("J", [s], [ca.jacobian(ode(s, 5.0, a.P_supply, ca.DM.zeros(0, 1))[0], s)])
+    p_A, p_B = equilibrium_pressures(a)
+
+    def wn2(x):
+        ev = np.linalg.eigvals(np.asarray(jac([x, 0.0, p_A, p_B])))
+        return float(np.abs(ev[np.abs(ev.imag) > 1e-6][0]) ** 2)
+
+    for x in (0.02, 0.05, 0.3, 1.0, 1.15, 1.19):
+        assert stiffness_scale(a, x) == pytest.approx(wn2(x) / wn2(0.6), rel=1e-3)
+    assert stiffness_scale(a, 0.6) == 1.0 and stiffness_scale(a, 1.19) > 10.0

@@ -76,7 +76,7 @@ def test_mpc_tracks_without_lag_on_its_own_linear_model():
     params = preset("thesis")
     model = linear_model(params.linear)
     Ad, Bd, _ = model.discrete()
-    ctrl = make_controller("mpc", params, reference_monitoring=False, deadline=math.inf)
+    ctrl = make_controller("mpc", params, reference_monitoring=False, deadline=math.inf, scheduled=False)
     r = np.concatenate([SINE, np.repeat(SINE[-1:], ctrl.preview)])
     s, y = np.array([SINE[0], 0.0, 0.0]), np.empty(T.size)
     for k in range(T.size):
@@ -184,8 +184,9 @@ def _strokes(heave, pitch, roll):
 def test_lqr_limit_of_the_unconstrained_mpc():
     """Without active constraints the MPC is a linear law u = -K z + sum F_j r_j + G u_prev.
     Its QP solution at two states must then differ by exactly K (z_a - z_b): superposition,
-    checked at states far from every bound."""
-    ctrl = make_controller("mpc", deadline=math.inf)
+    checked at states far from every bound (with the spring fixed at its mid-stroke value:
+    scheduled on the position, the law is not linear in it)."""
+    ctrl = make_controller("mpc", deadline=math.inf, scheduled=False)
     r = np.full(ctrl.preview, 0.6)
     z0 = np.array([0.6, 0.0, 0.0, 0.0])
     dz = np.array([1e-3, 0.01, 0.05, 0.01])
@@ -194,3 +195,17 @@ def test_lqr_limit_of_the_unconstrained_mpc():
     Ub, okb, _ = ctrl.solve(z0 + 2 * dz, r, 0.0)
     assert ok0 and oka and okb
     np.testing.assert_allclose(Ub - Ua, Ua - U0, atol=1e-9)
+
+
+def test_stroke_margin_binds_and_holds_on_the_stroke_limit_scenario():
+    """``stroke-limit`` asks for the end stops (0.6 +- 0.6 m). The MPC's stroke constraint
+    (10 mm margin, kinematics.STROKE_MARGIN) keeps the measured stroke within three encoder
+    counts of the margin band; the same MPC with a zero margin tracks into the last
+    millimetres, so it is the constraint, not the input bounds, that holds the piston off."""
+    from msplab.platform.scenarios import run_scenario
+
+    held = run_scenario("stroke-limit", "mpc", duration=12.0)
+    free = run_scenario("stroke-limit", "mpc", duration=12.0, stroke_margin=0.0)
+    assert held.summary["margin_violation_mm"] <= 3 * twin.ENCODER_STEP * 1e3
+    assert free.summary["margin_violation_mm"] > 8.0
+    assert held.summary["fallbacks"] == {}

@@ -150,4 +150,4 @@ def test_plant_params_change_the_twin_not_the_controller(thesis):
     np.testing.assert_array_equal(result.loop.u_valve, by_hand.u_valve)
     nominal = run_scenario("sine-1.2", "slmc", thesis, 6.0)
     assert np.max(np.abs(nominal.loop.x - result.loop.x)) > 1e-3
-    assert result.summary["plant_params"] == "thesis" and result.summary["fallbacks"] is None
+    assert result.summary["plant_params"] == "thesis" and result.summary["fallbacks"] == {}  # the SLMC has none

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 from scipy import signal
 
-from msplab.models.parameters import SAMPLE_TIME, LinearParameters
+from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, LinearParameters
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,31 @@ class LinearModel:
 def stiffness(params: LinearParameters) -> float:
     """k = 4 kappa P_s A^2 / V_T (5.20), N/m."""
     return 4.0 * params.kappa * params.P_supply * params.area**2 / params.volume_total
+
+
+def stiffness_scale(actuator: ActuatorParameters, x):
+    """k(x) / k(mid-stroke): the pneumatic spring at piston position ``x`` (m, float or SX).
+
+    (5.20) is the spring of two closed chambers at mid-stroke; at any position the
+    chambers' springs add as ``kappa (p_A A_A^2 / V_A(x) + p_B A_B^2 / V_B(x))`` with
+    ``V_A = V_dA + A_A x``, ``V_B = V_dB + A_B (L - x)`` and the chamber pressures at rest
+    (:func:`msplab.models.actuator.equilibrium_pressures`). This ratio is 1 at mid-stroke
+    and grows without bound toward the ends (on the thesis's actuator: about 5 at 5 cm and
+    14 at 1 cm from the end), so w_n grows as its square root while 2 zeta w_n = beta / M
+    stays. ``tests/test_linear.py`` checks it against the eigenvalues of the nonlinear
+    model's Jacobian (5.12-5.18).
+    """
+    from msplab.models.actuator import equilibrium_pressures
+
+    a = actuator
+    p_A, p_B = equilibrium_pressures(a)
+
+    def spring(position):
+        V_A = a.dead_volume_A + a.area_A * position
+        V_B = a.dead_volume_B + a.area_B * (a.stroke - position)
+        return p_A * a.area_A**2 / V_A + p_B * a.area_B**2 / V_B
+
+    return spring(x) / spring(0.5 * a.stroke)
 
 
 def linear_model(params: LinearParameters) -> LinearModel:

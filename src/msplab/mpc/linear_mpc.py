@@ -54,6 +54,7 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, fields, replace
+from functools import partial
 from typing import Any
 
 import casadi as ca
@@ -61,9 +62,9 @@ import numpy as np
 
 from msplab.models.friction_function import valve_expr
 from msplab.models.kinematics import STROKE_MARGIN
-from msplab.models.linear import LinearModel, linear_model
+from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
-from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model
+from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
 from msplab.platform.controller import ControllerError
 from msplab.platform.slmc import SLMC
 
@@ -83,6 +84,10 @@ class MPCSettings:
 
     horizon: int = 25
     """Prediction horizon N, samples (10 ms each)."""
+    scheduled: bool = True
+    """Schedule the model's pneumatic spring on the estimated position
+    (:func:`msplab.models.linear.stiffness_scale`), in the QP's prediction and in the EKF;
+    False: the mid-stroke model (5.20) everywhere."""
     q_position: float = 1.0e6
     """Weight on the position error, 1/m^2."""
     q_velocity: float = 1.0e4
@@ -197,11 +202,12 @@ class MPCProblem:
 
 
 def build_problem(
-    model: LinearModel, settings: MPCSettings, V_hi: float, V_low: float, stroke: float, dt: float = SAMPLE_TIME
+    model: LinearModel, settings: MPCSettings, V_hi: float, V_low: float, stroke: float, dt: float = SAMPLE_TIME,
+    scale=None,
 ) -> MPCProblem:
-    """The QP of the module docstring for ``model``, offsets ``V_hi``/``V_low`` (V) and ``stroke`` (m)."""
+    """The QP of the module docstring for ``model``, offsets ``V_hi``/``V_low`` (V) and ``stroke`` (m);
+    ``scale(x)``: the spring scheduled on the estimated position (:func:`scheduled_matrices`), or None."""
     N = settings.horizon
-    Phi, Gamma = augmented_matrices(model, dt)
     U = ca.SX.sym("U", N)
     eps = ca.SX.sym("eps")  # stroke-margin slack, m
     z0 = ca.SX.sym("z", 4)
@@ -210,7 +216,11 @@ def build_problem(
     p = ca.vertcat(z0, r, u_prev)
     # the velocity reference at j = 1 differences r_2 against "now": the estimate's position
     ref = [z0[0]] + [r[j] for j in range(N)]
-    Phi_dm, Gamma_dm = ca.DM(Phi), ca.DM(Gamma)
+    if scale is None:
+        Phi, Gamma = (ca.DM(m) for m in augmented_matrices(model, dt))
+    else:
+        x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
+        Phi, Gamma = (ca.substitute(m, x, z0[0]) for m in (Phi_x, Gamma_x))
     z = z0
     cost = 0
     rate_rows, stroke_rows = [], []
@@ -220,7 +230,7 @@ def build_problem(
         cost += settings.r_rate * du**2 + settings.r_input * U[j] ** 2
         rate_rows.append(du)
         last = U[j]
-        z = ca.mtimes(Phi_dm, z) + Gamma_dm * U[j]
+        z = ca.mtimes(Phi, z) + Gamma * U[j]
         k = j + 1
         cost += settings.q_position * (z[0] - ref[k]) ** 2
         if settings.q_velocity:
@@ -258,6 +268,8 @@ class LinearMPC:
         Stroke length, m.
     fallback : Controller or None
         Controller whose command replaces a failed solve (None: valve closed).
+    scale : callable or None
+        ``scale(x)``, the spring's position schedule (:func:`stiffness_scale`), or None.
 
     Attributes
     ----------
@@ -284,13 +296,14 @@ class LinearMPC:
         control: ControlParameters,
         stroke: float,
         fallback: Any | None = None,
+        scale=None,
     ) -> None:
         self.model = model
         self.settings = settings
         self.control = control
         self.stroke = stroke
-        self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke)
-        self.observer = EKF(linear_observer_model(model, settings.tuning))
+        self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke, scale=scale)
+        self.observer = EKF(linear_observer_model(model, settings.tuning, scale=scale))
         self.fallback = fallback
         self.preview = settings.horizon + 1
         self._u_lo, self._u_hi = -(5.0 - control.V_low), 5.0 - control.V_hi
@@ -332,7 +345,8 @@ class LinearMPC:
             raise ControllerError(f"unknown MPC options {unknown}; allowed: {sorted(names)} and cylinder")
         settings = replace(MPCSettings(), **options)
         fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
-        return cls(linear_model(params.linear), settings, control, params.actuator.stroke, fallback)
+        scale = partial(stiffness_scale, params.actuator) if settings.scheduled else None
+        return cls(linear_model(params.linear), settings, control, params.actuator.stroke, fallback, scale)
 
     def reset(self) -> None:
         """Forget the estimate, the counters and the reference monitor."""

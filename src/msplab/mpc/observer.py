@@ -80,6 +80,41 @@ class ObserverTuning:
         return QUANTISATION_VARIANCE + self.noise_std**2
 
 
+SCHEDULE_SUBSTEPS = 8
+"""RK4 steps per 10 ms sample of the position-scheduled model (:func:`scheduled_matrices`)."""
+
+
+def scheduled_matrices(model: LinearModel, scale, dt: float = SAMPLE_TIME, substeps: int = SCHEDULE_SUBSTEPS):
+    """``(Phi, Gamma)`` of the augmented model at a piston position, as SX in that position.
+
+    The linear model with its spring scaled by ``scale(x)`` (:func:`msplab.models.linear.
+    stiffness_scale`): ``w_n^2 -> w_n^2 s(x)`` in the state matrix and in ``K_v w_n^2``,
+    ``2 zeta w_n`` unchanged, the position frozen over the sample. The sample's transition
+    is RK4 at ``dt / substeps`` of the continuous model with the held control and offset as
+    states (exact ZOH needs a matrix exponential, which SX has not); at mid-stroke it
+    matches :func:`augmented_matrices` to about 1e-8.
+
+    Returns
+    -------
+    x : casadi.SX
+        The position symbol, m.
+    Phi, Gamma : casadi.SX, shapes (4, 4), (4, 1)
+    """
+    x = ca.SX.sym("x_schedule")
+    w2 = model.wn**2 * scale(x)
+    A = ca.SX.zeros(5, 5)
+    A[0, 1] = A[1, 2] = 1.0
+    A[2, 1] = -w2
+    A[2, 2] = -2.0 * model.zeta * model.wn
+    A[2, 3] = A[2, 4] = model.Kv * w2
+    hA = A * (dt / substeps)
+    step = ca.SX.eye(5) + hA + ca.mtimes(hA, hA) / 2 + ca.mtimes([hA, hA, hA]) / 6 + ca.mtimes([hA, hA, hA, hA]) / 24
+    E = ca.SX.eye(5)
+    for _ in range(substeps):
+        E = ca.mtimes(step, E)
+    return x, E[:4, :4], E[:4, 4]
+
+
 def augmented_matrices(model: LinearModel, dt: float = SAMPLE_TIME) -> tuple[np.ndarray, np.ndarray]:
     """``(Phi, Gamma)`` of the augmented model ``z+ = Phi z + Gamma u``, shapes (4, 4), (4, 1)."""
     Ad, Bd, _ = model.discrete(dt)
@@ -130,11 +165,23 @@ class ObserverModel:
         return self.f.size1_in(0)
 
 
-def linear_observer_model(model: LinearModel, tuning: ObserverTuning = ObserverTuning(), dt: float = SAMPLE_TIME) -> ObserverModel:
-    """The offset-augmented linear model (module docstring) for ``model`` at ``dt`` (s)."""
+def linear_observer_model(
+    model: LinearModel, tuning: ObserverTuning = ObserverTuning(), dt: float = SAMPLE_TIME, scale=None
+) -> ObserverModel:
+    """The offset-augmented linear model (module docstring) for ``model`` at ``dt`` (s).
+
+    ``scale``: None for the mid-stroke model (5.20); else ``scale(x)`` (e.g.
+    :func:`msplab.models.linear.stiffness_scale`) schedules the spring on the estimated
+    position (:func:`scheduled_matrices`), and the filter is an EKF proper: its Jacobian
+    carries the derivative of the transition with respect to the position.
+    """
     Phi, Gamma = augmented_matrices(model, dt)
     z, u = ca.SX.sym("z", 4), ca.SX.sym("u")
-    z_next = ca.mtimes(ca.DM(Phi), z) + ca.DM(Gamma) * u
+    if scale is None:
+        z_next = ca.mtimes(ca.DM(Phi), z) + ca.DM(Gamma) * u
+    else:
+        x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
+        z_next = ca.substitute(ca.mtimes(Phi_x, z) + Gamma_x * u, x, z[0])
     f = ca.Function("observer_f", [z, u], [z_next], ["z", "u"], ["z_next"])
     F = ca.Function("observer_F", [z, u], [ca.jacobian(z_next, z)], ["z", "u"], ["dfdz"])
     h = ca.Function("observer_h", [z], [z[0]], ["z"], ["y"])
