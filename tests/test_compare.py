@@ -27,17 +27,15 @@ def _rms(summary, axis):
     return m[f"rms_{unit}"], m[f"rms_aligned_{unit}"]
 
 
-def _check_against_slmc(name, plant, duration, axes, backend="twin", tenth=None):
-    """MPC raw RMS <= SLMC aligned RMS on ``axes``, and < 0.1 SLMC raw RMS on ``tenth``
-    (default: all of ``axes``)."""
+def _check_against_slmc(name, plant, duration, axes, backend="twin"):
+    """MPC raw RMS <= SLMC aligned RMS and < 0.1 SLMC raw RMS on ``axes``."""
     slmc = run_scenario(name, "slmc", "thesis", duration, plant_params=plant, backend=backend).summary
     mpc = run_scenario(name, "mpc", "thesis", duration, plant_params=plant, backend=backend).summary
     for axis in axes:
         raw_mpc, _ = _rms(mpc, axis)
         raw_slmc, aligned_slmc = _rms(slmc, axis)
         assert raw_mpc <= aligned_slmc, (name, plant, axis, raw_mpc, aligned_slmc)
-        if tenth is None or axis in tenth:
-            assert raw_mpc < 0.1 * raw_slmc, (name, plant, axis, raw_mpc, raw_slmc)
+        assert raw_mpc < 0.1 * raw_slmc, (name, plant, axis, raw_mpc, raw_slmc)
     return slmc, mpc
 
 
@@ -51,16 +49,11 @@ def test_mpc_beats_slmc_on_the_sine(plant):
 
 
 def test_mpc_on_the_platform_ship_run_beats_the_thesis_figures():
-    # Pitch is not held to a tenth of the SLMC's raw error: the SLMC's pitch error is its tilt
-    # (Table 7.1's unequal lags), not a lag, and the MPC's own 0.09 deg comes from cylinder 3,
-    # whose strokes pass within 4-5 cm of its ends where the linear model is poorest (README).
-    slmc, mpc = _check_against_slmc("platform-ship", None, 30.0, ["heave", "pitch", "roll"], tenth=["heave"])
+    slmc, mpc = _check_against_slmc("platform-ship", None, 30.0, ["heave", "pitch", "roll"])
     lag = run_scenario("platform-ship", "slmc-lag", "thesis", 30.0, backend="twin").summary
     for axis, (key, thesis) in THESIS_SHIP.items():
         assert mpc["axes"][axis][key] < thesis, (axis, mpc["axes"][axis][key], thesis)
-    # against the lag-matched SLMC's delay-aligned error the MPC's raw heave error is smaller;
-    # its pitch and roll are not (both near 0.03-0.09 deg; reported, not claimed)
-    assert mpc["axes"]["heave"]["rms_mm"] <= lag["axes"]["heave"]["rms_aligned_mm"]
+        assert mpc["axes"][axis][key] <= _rms(lag, axis)[1], axis  # and below the lag-matched SLMC's aligned
     # the lag-matched SLMC removes most of the tilt that Table 7.1's unequal phi cause
     assert lag["axes"]["pitch"]["rms_aligned_deg"] < slmc["axes"]["pitch"]["rms_aligned_deg"]
     assert lag["axes"]["roll"]["rms_aligned_deg"] < slmc["axes"]["roll"]["rms_aligned_deg"]
@@ -101,4 +94,4 @@ def test_every_smooth_scenario_full_length(name, plant):
 @pytest.mark.parametrize("plant", [None, "mismatched"])
 @pytest.mark.parametrize("name", ["platform-sine-1.2", "platform-ship"])
 def test_every_platform_scenario_full_length(name, plant):
-    _check_against_slmc(name, plant, None, ["heave", "pitch", "roll"], tenth=["heave"])
+    _check_against_slmc(name, plant, None, ["heave", "pitch", "roll"])
