@@ -13,6 +13,7 @@ from msplab.commands.common import (
     add_output_options,
     add_params_options,
     add_plant_params_option,
+    controller_set_from_args,
     emit,
     finite_positive,
     params_from_args,

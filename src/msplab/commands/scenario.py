@@ -9,11 +9,11 @@ import numpy as np
 
 from msplab.commands.common import (
     CliError,
-    controller_set_from_args,
     add_controller_set_option,
     add_output_options,
     add_params_options,
     add_plant_params_option,
+    controller_set_from_args,
     emit,
     finite_positive,
     params_from_args,

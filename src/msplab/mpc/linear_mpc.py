@@ -53,7 +53,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -65,7 +65,7 @@ from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
 from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
-from msplab.platform.controller import ControllerError
+from msplab.platform.controller import ControllerError, check_options, cylinder_control
 from msplab.platform.slmc import SLMC
 
 SOLVERS = ("daqp", "qrqp", "qpoases", "proxqp", "highs")
@@ -331,18 +331,8 @@ class LinearMPC:
             For an unknown option or cylinder, or a value out of range.
         """
         params = resolve(params)
-        if cylinder is None:
-            control = params.control
-        elif isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders):
-            control = params.cylinders[cylinder]
-        else:
-            raise ControllerError(
-                f"MPC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
-            )
-        names = {f.name for f in fields(MPCSettings)}
-        unknown = sorted(set(options) - names)
-        if unknown:
-            raise ControllerError(f"unknown MPC options {unknown}; allowed: {sorted(names)} and cylinder")
+        control = cylinder_control(params, cylinder, "MPC")
+        check_options(MPCSettings, options, "MPC")
         settings = replace(MPCSettings(), **options)
         fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
         scale = partial(stiffness_scale, params.actuator) if settings.scheduled else None

@@ -26,9 +26,10 @@ called as ``builder(params, **options)`` with ``params`` a
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable, Protocol, runtime_checkable
+from dataclasses import fields
+from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 
-from msplab.models.parameters import Parameters, resolve
+from msplab.models.parameters import ControlParameters, Parameters, resolve
 
 
 class ControllerError(ValueError):
@@ -98,6 +99,33 @@ def _builder(name: str) -> Callable[..., Controller]:
     for part in attribute.split("."):
         obj = getattr(obj, part)
     return obj
+
+
+def cylinder_control(params: Parameters, cylinder: int | None, who: str) -> ControlParameters:
+    """The control section a controller of ``cylinder`` uses: ``params.control`` for the single
+    actuator (None), Table 7.1's ``params.cylinders[cylinder]`` for 0, 1, 2.
+
+    Raises
+    ------
+    ControllerError
+        Naming ``who`` for any other ``cylinder``.
+    """
+    if cylinder is None:
+        return params.control
+    if isinstance(cylinder, int) and not isinstance(cylinder, bool) and 0 <= cylinder < len(params.cylinders):
+        return params.cylinders[cylinder]
+    raise ControllerError(
+        f"{who} cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
+    )
+
+
+def check_options(settings: type, options: Mapping[str, Any], who: str) -> None:
+    """Raise :class:`ControllerError` naming ``who`` for options that are not fields of the
+    settings dataclass ``settings`` (``cylinder`` is the builders' own)."""
+    names = {f.name for f in fields(settings)}
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise ControllerError(f"unknown {who} options {unknown}; allowed: {sorted(names)} and cylinder")
 
 
 def make_controller(name: str, params: Parameters | str | None = None, **options: Any) -> Controller:

@@ -47,7 +47,7 @@ controller never returns a NaN command.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -56,15 +56,14 @@ from scipy import signal
 from msplab.models.friction_function import valve_expr
 from msplab.models.linear import SAMPLE_TIME, linear_model
 from msplab.models.parameters import (
-    ControlParameters,
+    VALVE_CLOSED,
     Parameters,
     require_at_most,
     require_non_negative,
     require_positive,
     resolve,
 )
-from msplab.platform.controller import ControllerError
-from msplab.models.parameters import VALVE_CLOSED
+from msplab.platform.controller import ControllerError, check_options, cylinder_control
 
 
 DISCRETISATIONS = ("bilinear", "zoh", "foh", "backward_diff", "euler")
@@ -229,18 +228,8 @@ class SLMC:
             For an unknown field or cylinder index, or a value out of range.
         """
         params = resolve(params)
-        if cylinder is None:
-            control: ControlParameters = params.control
-        elif isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders):
-            control = params.cylinders[cylinder]
-        else:
-            raise ControllerError(
-                f"SLMC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
-            )
-        names = {f.name for f in fields(SLMCSettings)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise ControllerError(f"unknown SLMC options {unknown}; allowed: {sorted(names)} and cylinder")
+        control = cylinder_control(params, cylinder, "SLMC")
+        check_options(SLMCSettings, overrides, "SLMC")
         model = linear_model(params.linear)
         base = SLMCSettings(
             c1=model.wn**2,
@@ -278,13 +267,7 @@ class SLMC:
         c1, c2 = model.wn**2, 2.0 * model.zeta * model.wn
         single = params.control
         lag = single.phi / (single.V * c1 * model.Kv) + c2 / c1
-        control = single if cylinder is None else (
-            params.cylinders[cylinder] if isinstance(cylinder, int) and 0 <= cylinder < len(params.cylinders) else None
-        )
-        if control is None:
-            raise ControllerError(
-                f"SLMC cylinder = {cylinder!r}: allowed None (single actuator) or 0..{len(params.cylinders) - 1}"
-            )
+        control = cylinder_control(params, cylinder, "SLMC")
         phi = control.V * c1 * model.Kv * (lag - c2 / c1)
         return cls.from_params(params, cylinder=cylinder, phi=phi, **overrides)
 
