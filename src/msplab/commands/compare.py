@@ -9,7 +9,6 @@ import numpy as np
 
 from msplab.commands.common import (
     CliError,
-    controller_set_from_args,
     add_output_options,
     add_params_options,
     add_plant_params_option,
