@@ -17,7 +17,8 @@ demo: $(STAMP)
 	$(BIN)/msplab demo --out out/demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 -q -m "not heavy and not realtime"
+	$(BIN)/python -m pytest -q -m "realtime and not heavy"
 
 test-heavy: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m heavy

@@ -66,6 +66,7 @@ def _node_reports(bus: can.BusABC, timeout: float) -> list:
     return out
 
 
+@pytest.mark.realtime
 def test_estop_closes_every_valve_within_20_ms(tmp_path):
     channel = _channel()
     console = Console("thesis", history=tmp_path / "history.jsonl")
@@ -145,6 +146,7 @@ def _post(url: str, action: str, **args):
         return json.loads(reply.read())
 
 
+@pytest.mark.realtime
 def test_page_and_estop_over_http():
     channel = _channel()
     console = Console("thesis")

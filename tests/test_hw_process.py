@@ -77,6 +77,7 @@ def test_lockstep_node_process_over_pty_matches_in_process(tmp_path):
     np.testing.assert_array_equal(pc_side.x, node_side.x)
 
 
+@pytest.mark.realtime
 def test_realtime_node_process_over_pty(tmp_path):
     with NullModem() as link:
         proc = start_node(link.ports[1], "realtime", tmp_path)

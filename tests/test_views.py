@@ -130,6 +130,7 @@ def test_animation_holds_the_frames_it_printed(record, tmp_path, capsys):
     assert main(["animate", str(record), "--out", str(out), "--start", "50"]) == 2
 
 
+@pytest.mark.realtime
 def test_run_with_live_monitor_leaves_the_finished_page(tmp_path, capsys):
     from msplab.platform import ship_io
 
