@@ -365,8 +365,8 @@ class LinearMPC:
                 f"MPC.step at t = {t!r} s: reference preview has {arr.size} samples, needs {self.preview} (horizon + 1)"
             )
         arr = arr[: self.preview]
-        bad = np.flatnonzero(~np.isfinite(arr))
-        if bad.size:
+        bad = np.flatnonzero(~np.isfinite(arr)) if not math.isfinite(arr.sum()) else ()
+        if len(bad):
             raise ControllerError(f"MPC.step at t = {t!r} s: reference r[{bad[0]}] = {float(arr[bad[0]])!r} m is not finite")
         return arr
 
@@ -421,7 +421,7 @@ class LinearMPC:
             fallback_u = min(max(float(self.fallback.u), self._u_lo), self._u_hi)
         z = self.observer.step(y, self._u_prev)
         self.estimate = z
-        if abs(ref[0] - self._r_prev) <= 1e-9 and np.ptp(ref) <= 1e-9:
+        if abs(ref[0] - self._r_prev) <= 1e-9 and ref.max() - ref.min() <= 1e-9:
             self._same += 1
         else:
             self._same = 1
