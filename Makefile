@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-heavy bench clean
+.PHONY: demo test test-heavy bench mutate clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,12 @@ test-heavy: $(STAMP)
 
 bench: $(STAMP)
 	for f in benchmarks/*.py; do $(BIN)/python $$f || exit 1; done
+
+# Mutation testing (slow, not in CI): `make mutate MODULES="hardware/firmware.py models/valve.py"`;
+# no MODULES: every target of tools/mutate.py. Summary: out/mutate/summary.json.
+mutate: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,mutate]'
+	$(BIN)/python tools/mutate.py $(MODULES)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,149 @@
+"""Mutation testing of msplab's modules with mutmut 3, one module at a time.
+
+``make mutate MODULES="hardware/firmware.py platform/slmc.py"`` (or ``python tools/mutate.py
+MODULE ...``; no module: every target below) runs mutmut on each module with only the test
+files that cover it, then prints the summary (killed, survived, timed out, % killed, per
+module) and writes it to ``out/mutate/summary.json``. ``--summary`` prints the summary of
+the last runs without running anything.
+
+mutmut 3 reads its configuration only from ``[tool.mutmut]`` of the working directory's
+``pyproject.toml`` and copies ``src/`` and ``tests/`` into a ``mutants/`` directory whose
+``src`` it puts first on ``sys.path`` (removing ``./src``, which is where the editable
+install points). So each module runs in its own directory ``out/mutate/<module>/``: links
+to ``src/`` and ``tests/`` and a ``pyproject.toml`` made of the project's pytest settings,
+its shared ``[tool.mutmut]`` settings and the module's ``only_mutate`` and test files.
+Modules can be re-run (mutmut resumes) and their directories deleted at will.
+
+The percentage counts timeouts as killed (a mutant that hangs the tests is caught) and
+leaves out mutants that no test reaches (``no tests``), which are listed separately:
+the target is that they, like the survivors, are killed by a test or listed in
+``tests/EQUIVALENT_MUTANTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "out" / "mutate"
+
+TARGETS: dict[str, tuple[str, ...]] = {
+    "hardware/firmware.py": ("tests/test_bus_safety.py", "tests/test_firmware_rules.py", "tests/test_hw_interface.py"),
+    "hardware/interface.py": ("tests/test_bus_safety.py", "tests/test_firmware_rules.py", "tests/test_hw_interface.py"),
+    "hardware/loop.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
+    "platform/slmc.py": ("tests/test_slmc.py",),
+    "platform/platform_controller.py": ("tests/test_platform_controller.py",),
+    "models/valve.py": ("tests/test_valve.py",),
+    "platform/ship_synth.py": ("tests/test_ship.py",),
+    "twin.py": ("tests/test_twin.py",),
+    "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
+    "identification/nonlinear.py": ("tests/test_ident_fits.py",),
+}
+"""Module (under ``src/msplab``) -> the test files that cover it."""
+
+STATUSES = ("killed", "survived", "timeout", "no_tests", "suspicious", "skipped", "segfault", "not_checked")
+"""mutmut's verdicts as written to ``mutmut-cicd-stats.json``."""
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML here")
+
+
+def _table(name: str, values: dict) -> str:
+    return f"[{name}]\n" + "".join(f"{key} = {_toml_value(v)}\n" for key, v in values.items())
+
+
+def workdir(module: str) -> Path:
+    """The run directory of ``module`` (created with its links and pyproject.toml)."""
+    if module not in TARGETS:
+        raise SystemExit(f"mutate: unknown module {module!r}; allowed: {', '.join(TARGETS)}")
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    pytest_options = dict(project["tool"]["pytest"]["ini_options"])
+    mutmut = dict(project["tool"]["mutmut"])
+    mutmut["only_mutate"] = [f"src/msplab/{module}"]
+    mutmut["pytest_add_cli_args_test_selection"] = list(TARGETS[module])
+    where = OUT / module.replace("/", "__").removesuffix(".py")
+    where.mkdir(parents=True, exist_ok=True)
+    for name in ("src", "tests"):
+        link = where / name
+        if not link.exists():
+            link.symlink_to(ROOT / name)
+    (where / "pyproject.toml").write_text(_table("tool.pytest.ini_options", pytest_options) + "\n" + _table("tool.mutmut", mutmut))
+    return where
+
+
+def run(module: str, max_children: int) -> None:
+    """Run mutmut on ``module`` in its directory (niced: the machine is shared)."""
+    where = workdir(module)
+    mutmut = Path(sys.executable).parent / "mutmut"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    print(f"mutate: mutmut on {module} with {', '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
+    with open(where / "mutmut.log", "w") as log:
+        subprocess.run(
+            ["nice", "-n", "15", str(mutmut), "run", "--max-children", str(max_children)],
+            cwd=where, env=env, stdout=log, stderr=subprocess.STDOUT, check=False,
+        )
+
+
+def summary(module: str) -> dict | None:
+    """``{status: count, ..., "percent_killed": ...}`` of the last run on ``module`` (None: never run)."""
+    where = OUT / module.replace("/", "__").removesuffix(".py")
+    if not (where / "mutants").is_dir():
+        return None
+    mutmut = Path(sys.executable).parent / "mutmut"
+    subprocess.run([str(mutmut), "export-cicd-stats"], cwd=where, check=True, capture_output=True)
+    stats = json.loads((where / "mutants" / "mutmut-cicd-stats.json").read_text())
+    counts = {status: int(stats.get(status, 0)) for status in STATUSES}
+    judged = counts["killed"] + counts["timeout"] + counts["survived"] + counts["suspicious"]
+    counts["total"] = int(stats.get("total", sum(counts.values())))
+    counts["percent_killed"] = round(100.0 * (counts["killed"] + counts["timeout"]) / judged, 1) if judged else None
+    survivors = subprocess.run([str(mutmut), "results"], cwd=where, check=True, capture_output=True, text=True).stdout
+    counts["not_killed"] = [line.strip() for line in survivors.splitlines() if line.strip()]
+    return counts
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("modules", nargs="*", help=f"modules under src/msplab (default: all of {', '.join(TARGETS)})")
+    parser.add_argument("--summary", action="store_true", help="only print the summary of the last runs")
+    parser.add_argument("--max-children", type=int, default=2, help="parallel mutant runs (default 2)")
+    args = parser.parse_args(argv)
+    modules = args.modules or list(TARGETS)
+    for module in modules:
+        if module not in TARGETS:
+            print(f"mutate: unknown module {module!r}; allowed: {', '.join(TARGETS)}", file=sys.stderr)
+            return 2
+    if not args.summary:
+        for module in modules:
+            run(module, args.max_children)
+    table = {module: summary(module) for module in modules}
+    print(f"{'module':34s} {'killed':>7s} {'survived':>8s} {'timeout':>7s} {'no tests':>8s} {'% killed':>8s}")
+    for module, counts in table.items():
+        if counts is None:
+            print(f"{module:34s} {'(not run)':>7s}")
+            continue
+        pct = "-" if counts["percent_killed"] is None else f"{counts['percent_killed']:.1f}"
+        print(f"{module:34s} {counts['killed']:7d} {counts['survived']:8d} {counts['timeout']:7d} {counts['no_tests']:8d} {pct:>8s}")
+    OUT.mkdir(parents=True, exist_ok=True)
+    previous = json.loads((OUT / "summary.json").read_text()) if (OUT / "summary.json").exists() else {}
+    previous.update({m: c for m, c in table.items() if c is not None})
+    (OUT / "summary.json").write_text(json.dumps(previous, indent=1, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
