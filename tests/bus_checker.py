@@ -184,6 +184,8 @@ class Report:
         Samples in lock-down by the checker's own kinematics.
     reported : dict
         node -> {sample: valve voltage the node reported holding over that sample}.
+    last_command : dict
+        node -> sample in which its last new command (valve, reference or jog) arrived.
     """
 
     violations: list = field(default_factory=list)
@@ -192,6 +194,7 @@ class Report:
     stale_frames: int = 0
     lockdown_samples: int = 0
     reported: dict = field(default_factory=dict)
+    last_command: dict = field(default_factory=dict)
 
 
 def _newer(seq: int, last: int | None) -> bool:
@@ -271,11 +274,13 @@ def check_node_side(records: list[Record], geometry=None) -> Report:
                     node.buffer, node.due = int(s["argument"]), {}
                 elif code in JOG and node.armed and not node.estop:
                     node.jog = (sample, JOG[code])
+                    report.last_command[rec.node] = sample
                 continue
             if not node.armed or node.estop or locked:
                 continue
             if rec.name == "ValveCommand" and node.mode == 0:
                 node.command = (sample, s["valve_voltage"])
+                report.last_command[rec.node] = sample
             elif rec.name == "ReferenceCommand" and node.mode == 1:
                 if node.buffer:
                     due = sample + (int(s["tick"]) - sample) % 65536
@@ -283,6 +288,7 @@ def check_node_side(records: list[Record], geometry=None) -> Report:
                         node.due[due] = sample
                 else:
                     node.command = (sample, None)
+                    report.last_command[rec.node] = sample
     return report
 
 

@@ -1,19 +1,23 @@
 """Faults and bad input over the virtual CAN bus (lockstep twin node: deterministic, fast).
 
 For each fault: what the platform did, that nothing unsafe was commanded (the invariant of
-thesis 4.1.1: no valve open more than 20 ms after the last command that reached its node,
-checked on the twin's own timeline) and that nothing was lost from the log (one row per
-sample). Each test draws its figure into ``$MSPLAB_FIGURES`` (default: pytest's tmp_path).
+thesis 4.1.1: no valve open more than 20 ms after the last new command that reached its
+node, judged by ``tests/bus_checker.py`` from the frames on the node's side of the link and
+the PC's own CAN log, not from the firmware's records) and that nothing was lost from the
+log (one row per sample). Each test draws its figure into ``$MSPLAB_FIGURES`` (default: pytest's tmp_path).
 """
 
 import math
 import os
 from pathlib import Path
 
+import tempfile
+
 import can
 import numpy as np
 import pytest
 
+from bus_checker import Sniffer, check_node_side, check_pc_side, read_log
 from msplab.hardware import can_platform
 from msplab.hardware.can_platform import BusConfig, CanPlatform
 from msplab.hardware.faults import FaultyBus, LinkFaults
@@ -33,30 +37,38 @@ def slmc_bank():
 
 
 def over_bus(name, faults=None, controller="slmc", rig=None, mode="valve", buffer=0.0, reference=SINE, **run_kw):
-    """Run over a virtual bus to a lockstep twin node, optionally through a FaultyBus."""
+    """Run over a virtual bus to a lockstep twin node, optionally through a FaultyBus.
+
+    The rig gets ``bus_report`` (the checker on the node side's traffic, heard by a sniffer
+    on the channel) and ``pc_violations`` (the checker on the PC's CAN log).
+    """
     rig = rig or TwinRig("thesis")
     config = BusConfig("virtual", f"faults-{name}")
-    with TwinNode(config, rig):
+    sniffer = Sniffer(config.channel)
+    with tempfile.TemporaryDirectory() as tmp, TwinNode(config, rig):
         inner = config.open()
         bus = FaultyBus(inner, faults) if faults is not None else inner
         try:
-            with CanPlatform(bus, "thesis", mode=mode, buffer=buffer, lockstep=True) as interface:
+            with CanPlatform(bus, "thesis", mode=mode, buffer=buffer, lockstep=True, can_log=Path(tmp) / "pc.asc") as interface:
                 log = run(interface, slmc_bank() if controller == "slmc" else controller, reference, **run_kw)
         finally:
             if bus is not inner:
                 bus.shutdown()
             inner.shutdown()
+        rig.pc_violations = check_pc_side(read_log(Path(tmp) / "pc.asc"))
+    rig.bus_report = check_node_side(sniffer.records())
+    sniffer.close()
     return log, rig, (bus.counters if faults is not None else {})
 
 
 def assert_safe(rig):
-    """No valve open more than 20 ms after its node's last command, every valve in [0, 10] V."""
-    h = rig.history.arrays()
-    open_ = h["valve"] != 5.0
-    k = np.arange(len(h["t"]))[:, None]
-    assert np.all((h["valve"] >= 0) & (h["valve"] <= 10))
-    late = open_ & (k - h["last_command"] >= HOLD_SAMPLES)
-    assert not late.any(), f"valve open 20 ms after the last command at samples {np.argwhere(late)[:3]}"
+    """The bus checker found nothing on either side, and the nodes reported the valves the twin got."""
+    report = rig.bus_report
+    assert report.violations == [] and rig.pc_violations == []
+    applied = rig.history.arrays()["valve"]
+    for n, reported in report.reported.items():
+        k = np.array(sorted(s for s in reported if 0 <= s < len(applied)))
+        np.testing.assert_array_equal([reported[s] for s in k], applied[k, n - 1])
 
 
 def figure(name, rig, log, title, tmp_path):
@@ -89,7 +101,8 @@ def test_link_lost_closes_every_valve_within_20_ms(tmp_path):
     assert len(log.t) == N  # every sample logged, positions marked missing
     assert not log.fresh[110:].any() and log.fresh[:100].all()
     h = rig.history.arrays()
-    last = int(h["last_command"].max())
+    last = max(rig.bus_report.last_command.values())  # as heard on the bus, not the firmware's record
+    assert last in range(99, 103)  # the link went at 1 s (sample 100)
     # the last command arrived in sample `last`; held over it and the next; closed 20 ms after it
     assert np.any(h["valve"][last] != 5.0)
     assert np.all(h["valve"][last + HOLD_SAMPLES :] == 5.0)
@@ -225,10 +238,13 @@ def test_malformed_frames_and_unknown_ids_are_counted_not_fatal():
             injector.send(can.Message(arbitration_id=0x101, data=b"\x00", is_extended_id=False))  # short ValveCommand1
         return False
 
+    sniffer = Sniffer(config.channel)
     with TwinNode(config, rig):
         with CanPlatform(config, "thesis", lockstep=True) as interface:
             log = run(interface, slmc_bank(), SINE, stop=garbage)
     injector.shutdown()
+    rig.bus_report, rig.pc_violations = check_node_side(sniffer.records()), []
+    sniffer.close()
     assert log.faults["rx_errors"] == 4  # the PC saw both kinds, twice
     assert rig.counters["rx_errors"] == 4  # and so did the master (reported in its Position frames)
     assert len(log.t) == N and log.faults["missing"] == 0

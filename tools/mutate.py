@@ -34,8 +34,8 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "mutate"
 
 TARGETS: dict[str, tuple[str, ...]] = {
-    "hardware/firmware.py": ("tests/test_bus_safety.py", "tests/test_firmware_rules.py", "tests/test_hw_interface.py"),
-    "hardware/interface.py": ("tests/test_bus_safety.py", "tests/test_firmware_rules.py", "tests/test_hw_interface.py"),
+    "hardware/firmware.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
+    "hardware/interface.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
     "hardware/loop.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
     "platform/slmc.py": ("tests/test_slmc.py",),
     "platform/platform_controller.py": ("tests/test_platform_controller.py",),
