@@ -76,3 +76,57 @@ def test_closed_valve_meters_only_leakage(thesis):
     # well under 1 % of the full area A_max.
     assert total < 0.01 * a.area_max
     assert total > 4 * a.leak_fraction * a.area_max * 0.999
+
+
+def _hand_area(a, u):
+    """The documented law (module docstring of msplab.models.valve) evaluated by hand:
+    s = clip((|u - 5 - u_null| - u_overlap) / (5 - u_overlap), 0, 1), the clip smoothed as
+    ramp(z) - ramp(z - 1) with ramp(z) = (z + sqrt(z^2 + eps^2)) / 2 over
+    eps = (2 mV + u_edge) / (5 - u_overlap); A = A_max s^n + A_leak, A_max = pi/4 (5 C_v)^2."""
+    a_max = math.pi / 4 * (5 * a.Cv) ** 2
+    span = 5.0 - a.u_overlap
+    eps = (2e-3 + a.u_edge) / span
+    z = (abs(u - 5.0 - a.u_null) - a.u_overlap) / span
+    ramp = lambda v: 0.5 * (v + math.sqrt(v * v + eps * eps))  # noqa: E731
+    return a_max * (ramp(z) - ramp(z - 1.0)) ** a.area_exponent + a.leak_fraction * a_max
+
+
+@pytest.mark.parametrize("exponent", [1.0, 2.0])
+def test_metering_areas_follow_the_documented_law(thesis, exponent):
+    import dataclasses
+
+    a = dataclasses.replace(thesis.actuator, area_exponent=exponent)
+    fn = valve(a)
+    edge = 5.0 + a.u_null + a.u_overlap  # the overlap just taken up: only the rounded edge open
+    for u in (edge, 7.5, 10.0):
+        out = fn(u_valve=u, p_A=3e5, p_B=3e5, p_supply=7e5)
+        assert float(out["area_SA"]) == pytest.approx(_hand_area(a, u), rel=1e-9)
+        assert float(out["area_BE"]) == pytest.approx(_hand_area(a, u), rel=1e-9)
+        mirror = 2 * (5.0 + a.u_null) - u  # the same travel the other way
+        back = fn(u_valve=mirror, p_A=3e5, p_B=3e5, p_supply=7e5)
+        assert float(back["area_SB"]) == pytest.approx(_hand_area(a, u), rel=1e-9)
+        assert float(back["area_AE"]) == pytest.approx(_hand_area(a, u), rel=1e-9)
+    # at 10 V the travel is 2 % past full opening, inside the rounded edge: 99.5 % of A_max
+    assert 0.99**exponent * a.area_max < _hand_area(a, 10.0) < a.area_max
+
+
+@pytest.mark.parametrize("u", [5.0, 6.3, 3.1])
+def test_supply_flow_conserves_mass(thesis, u):
+    # what the supply gives = what the chambers keep + what they exhaust (each orifice on its own)
+    fn = valve(thesis.actuator)
+    out = fn(u_valve=u, p_A=4e5, p_B=2.5e5, p_supply=7e5)
+    p_atm = thesis.actuator.P_atm
+    exhaust = flow(thesis, 4e5, p_atm, float(out["area_AE"])) + flow(thesis, 2.5e5, p_atm, float(out["area_BE"]))
+    kept = float(out["mdot_A"]) + float(out["mdot_B"])
+    supplied = flow(thesis, 7e5, 4e5, float(out["area_SA"])) + flow(thesis, 7e5, 2.5e5, float(out["area_SB"]))
+    assert float(out["mdot_supply"]) == pytest.approx(supplied, rel=1e-12)
+    assert float(out["mdot_supply"]) == pytest.approx(kept + exhaust, rel=1e-12)
+
+
+def test_function_names_and_signatures(thesis):
+    # the models are named casadi Functions (README); code generation and callers use the names
+    fn, orifice = valve(thesis.actuator), orifice_flow(thesis.actuator)
+    assert fn.name() == "valve" and orifice.name() == "orifice_flow"
+    assert fn.name_in() == ["u_valve", "p_A", "p_B", "p_supply"]
+    assert fn.name_out() == ["area_SA", "area_AE", "area_SB", "area_BE", "mdot_A", "mdot_B", "mdot_supply"]
+    assert orifice.name_in() == ["p_from", "p_to", "area"] and orifice.name_out() == ["mdot"]
