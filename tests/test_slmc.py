@@ -192,3 +192,93 @@ def test_register_controller(monkeypatch):
     assert make_controller("closed").settings.V == 1.0
     with pytest.raises(ControllerError, match="'slmc' is already registered"):
         registry.register_controller("slmc", SLMC.from_params)
+
+
+# --- what mutation testing showed the tests above left open ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [(name, 0.0, f"SLMCSettings.{name} = 0.0") for name in ("c1", "c2", "phi", "V", "w1", "w2", "dt", "hold_band")]
+    + [(name, -0.1, f"SLMCSettings.{name} = -0.1") for name in ("V_hi", "V_low", "hold_tolerance", "modified_gain")]
+    + [(name, 5.5, f"SLMCSettings.{name} = 5.5: must be at most 5 V") for name in ("V", "V_hi", "V_low")]
+    + [("hold_steps", 0, "hold_steps = 0"), ("hold_steps", 1.5, "hold_steps = 1.5")],
+)
+def test_every_setting_is_range_checked(field, value, message):
+    with pytest.raises(ControllerError, match=message):
+        make_controller("slmc", **{field: value})
+
+
+def test_one_hold_step_is_allowed():
+    ctrl = make_controller("slmc", hold_steps=1)
+    out = [ctrl.step(0.01 * k, 0.6, np.array([0.6])) for k in range(3)]
+    assert out[1:] == [5.0, 5.0]  # constant for more than one step: closed from the second
+
+
+@pytest.mark.parametrize(
+    "method, expected",
+    [
+        # backward difference s = (z - 1)/(T z): w (z - 1) / ((1 + wT) z - 1)
+        ("backward_diff", (50 / 1.5, -50 / 1.5, -1 / 1.5)),
+        # forward Euler s = (z - 1)/T: w (z - 1) / (z - 1 + wT)
+        ("euler", (50.0, -50.0, -0.5)),
+    ],
+)
+def test_other_discretisations_by_hand(method, expected):
+    assert derivative_filter(50.0, 0.01, method) == pytest.approx(expected, abs=1e-12)
+    # and the controller uses the method it is given, for both filters
+    ctrl = make_controller("slmc", discretisation=method, reference_monitoring=False)
+    ctrl.step(0.0, 0.6, 0.6)
+    ctrl.step(0.01, 0.601, 0.6)
+    b0, b1, _ = derivative_filter(50.0, 0.01, method)
+    c0, c1_, _ = derivative_filter(100.0, 0.01, method)
+    v = b0 * 0.001  # from rest: v = b0 (y - y_prev)
+    assert ctrl.velocity == pytest.approx(v, rel=1e-12)
+    assert ctrl.acceleration == pytest.approx(c0 * v, rel=1e-12)
+
+
+def test_from_params_uses_the_given_set():
+    import dataclasses
+
+    params = preset("thesis")
+    other = dataclasses.replace(
+        params, linear=dataclasses.replace(params.linear, mass=2 * params.linear.mass),
+        control=dataclasses.replace(params.control, V=4.0),
+    )
+    model = linear_model(other.linear)
+    s = SLMC.from_params(other).settings
+    assert s.c1 == pytest.approx(model.wn**2, rel=1e-12) and s.V == 4.0
+    assert s.c1 == pytest.approx(linear_model(params.linear).wn ** 2 / 2, rel=1e-12)  # w_n^2 = k / M
+
+
+def test_step_state_and_saturation():
+    ctrl = make_controller("slmc", friction_function=False, reference_monitoring=False)
+    assert (ctrl.sigma, ctrl.u, ctrl.held) == (0.0, 0.0, False)
+    s = ctrl.settings
+    ctrl.step(0.0, 0.6, 0.6)
+    ctrl.step(0.01, 0.601, np.array([0.6, 0.7, 0.8]))  # a longer preview: only r[0] is read
+    assert ctrl.sigma == pytest.approx(-s.c1 * (0.6 - 0.601) + s.c2 * ctrl.velocity + ctrl.acceleration, rel=1e-12)
+    assert ctrl.held is False
+    # far from the reference the law saturates at -V sat(.) = +-5 V: the valve at 0 and 10 V
+    ctrl.reset()
+    assert (ctrl.sigma, ctrl.u, ctrl.held) == (0.0, 0.0, False)
+    assert ctrl.step(0.0, 1.0, 0.3) == 0.0 and ctrl.u == -5.0  # sigma / phi = 1.43
+    ctrl.reset()
+    assert ctrl.step(0.0, 0.3, 1.0) == 10.0 and ctrl.u == 5.0
+
+
+def test_reference_monitoring_band_is_strict_and_tolerance_inclusive():
+    # 6.4: |x_R - y| < 2 mm (strict); references within hold_tolerance count as the same
+    band = abs(0.6 - 0.6015)
+    at_band = make_controller("slmc", hold_band=band)
+    out = [at_band.step(0.01 * k, 0.6015, 0.6) for k in range(12)]
+    assert 5.0 not in out and at_band.held is False
+    exact = make_controller("slmc", hold_tolerance=0.0)
+    out = [exact.step(0.01 * k, 0.6015, 0.6) for k in range(12)]
+    assert out[-1] == 5.0 and exact.held is True and exact.u == 0.0
+
+
+def test_reference_error_names_the_sample_time():
+    ctrl = make_controller("slmc")
+    with pytest.raises(ControllerError, match=r"SLMC.step at t = 0.25 s: reference r\[0\] = nan"):
+        ctrl.step(0.25, 0.6, np.array([math.nan]))
