@@ -107,3 +107,81 @@ def test_pipeline_references_are_ones_the_controller_takes(tmp_path):
     margin = kinematics.STROKE_MARGIN
     assert strokes.min() >= margin - kinematics.STROKE_TOL
     assert strokes.max() <= 1.2 - margin + kinematics.STROKE_TOL
+
+
+# --- what mutation testing showed the tests above left open ---------------------------------
+
+
+@pytest.mark.parametrize("margin, ok", [(-0.01, False), (0.0, True), (0.45, True), (0.6, False), (0.7, False)])
+def test_stroke_margin_range(margin, ok):
+    # allowed [0, stroke / 2) with the 1.2 m stroke
+    if ok:
+        assert PlatformController.from_params(stroke_margin=margin).limits == pytest.approx((margin, 1.2 - margin))
+    else:
+        with pytest.raises(ControllerError, match="stroke_margin"):
+            PlatformController.from_params(stroke_margin=margin)
+
+
+@pytest.mark.parametrize("limit, ok", [(0.0, False), (math.radians(20.0), True), (math.radians(30.0), True), (math.radians(31.0), False)])
+def test_lockdown_limit_range(limit, ok):
+    cylinders = PlatformController.from_params().cylinders
+    g = preset("thesis").geometry
+    if ok:
+        assert PlatformController(cylinders, g, lockdown=limit).lockdown == limit
+    else:
+        with pytest.raises(ControllerError, match="lockdown"):
+            PlatformController(cylinders, g, lockdown=limit)
+
+
+def test_another_geometry_and_parameter_set_are_used():
+    import dataclasses
+
+    params = preset("thesis")
+    other = dataclasses.replace(
+        params, geometry=dataclasses.replace(params.geometry, L3=1.1 * params.geometry.L3),
+        cylinders=tuple(dataclasses.replace(c, phi=c.phi + 10.0) for c in params.cylinders),
+    )
+    pc = PlatformController.from_params(other, friction_function=False)
+    assert [c.settings.phi for c in pc.cylinders] == [260.0, 330.0, 210.0]
+    assert all(c.settings.friction_function is False for c in pc.cylinders)
+    ref = np.array([[H + 0.1, math.radians(8), math.radians(-5)]])
+    strokes = pc.stroke_references(ref)
+    np.testing.assert_allclose(strokes[0], np.ravel(kinematics.inverse(*ref.T, other.geometry)), atol=1e-12)
+    assert abs(strokes[0, 2] - np.ravel(kinematics.inverse(*ref.T))[2]) > 1e-3  # the geometry matters
+    np.testing.assert_allclose(pc.attitude(strokes[0]), ref[0], atol=1e-9)
+    pc.step(0.0, strokes[0], ref)
+    np.testing.assert_array_equal(pc.stroke_reference, strokes[0])
+
+
+def test_preview_is_the_longest_of_the_cylinders():
+    class Lookahead:
+        preview = 7
+
+        def reset(self):
+            pass
+
+    plain = PlatformController.from_params().cylinders
+    g = preset("thesis").geometry
+    assert PlatformController(plain, g).preview == 1
+    assert PlatformController([plain[0], Lookahead(), plain[2]], g).preview == 7
+
+
+def test_single_stroke_beyond_its_limit_is_named():
+    # heave +0.3 m, pitch -15 deg: p1 = p2 = 0.899 m, p3 = 1.192 m beyond 1.19 m
+    pc = PlatformController.from_params()
+    with pytest.raises(ControllerError, match=r"^reference sample 0: .* needs p3 = 1.192 m"):
+        pc.stroke_references(np.array([[H + 0.3, math.radians(-15.0), 0.0]]))
+
+
+def test_lockdowns_are_counted_and_reset():
+    pc = PlatformController.from_params()
+    ref = np.array([H, 0.0, 0.0])
+    inside, outside = _strokes(H, 0.0, 0.0), _strokes(H, 0.0, math.radians(31.0))
+    for y in (inside, outside, inside, outside, outside, inside):
+        pc.step(0.0, y, ref)
+    assert pc.lockdowns == 2 and pc.locked is False
+    pc.step(0.0, outside, ref)
+    pc.reset()
+    assert pc.locked is False and pc.lockdowns == 0
+    assert pc.measured.shape == (3,) and np.isnan(pc.measured).all()
+    assert pc.stroke_reference.shape == (3,) and np.isnan(pc.stroke_reference).all()
