@@ -307,3 +307,51 @@ def test_short_record_and_gaps_are_errors():
     gappy = ship_io.ShipMotion(t, np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), "gappy")
     with pytest.raises(ship_io.ShipDataError, match=r"gappy: gap of 6\.000 s after sample 99"):
         ship_pipeline.to_rate(gappy)
+
+
+def test_response_operators_at_mid_spectrum_by_hand():
+    """Jensen, Mansour & Olsen (2004), the closed forms as the module docs transcribe them,
+    worked by hand for the corvette (L = 100 m, B = C_B B0 = 0.5 x 13 = 6.5 m, T = 4 m,
+    U = 10 kn = 5.1444 m/s, beta = 150 deg, Fn = U / sqrt(g L) = 0.164249) at three
+    frequencies around the rough sea's peak (Tp = 9.7 s: wp = 0.648 rad/s):
+
+    w [rad/s]          0.5        0.65       0.8
+    k = w^2/g          0.025484   0.043068   0.065240
+    ke = |k cos b|     0.022070   0.037298   0.056499
+    alpha              1.22708    1.29520    1.36332    1 - Fn sqrt(kL) cos b
+    A                  0.21337    0.34853    0.47280    2 sin(k B a^2/2) exp(-k T a^2)
+    f                  0.91030    0.85148    0.76776    sqrt((1-kT)^2 + (A^2/(k B a^3))^2)
+    kappa              0.91550    0.86140    0.79772    exp(-ke T)
+    F                  0.67425    0.37641    0.06751    kappa f 2/(ke L) sin(ke L/2)
+    G [1/m]            0.016248   0.018951   0.013795   kappa f 24/((ke L)^2 L) (sin x - x cos x)
+    |eta|              1.39536    2.02031    3.50641    ((1-2kTa^2)^2 + (A^2/(k B a^2))^2)^-1/2
+    |heave| [m/m]      0.94082    0.76046    0.23671    |eta| F
+    |pitch| [rad/m]    0.022672   0.038287   0.048372   |eta| G
+
+    Roll (the module's 1-DOF oscillator, Tr = 10 s, zeta = 0.1): we = w - k U cos b =
+    0.61354, 0.84188, 1.09066 rad/s; r = we Tr / 2 pi = 0.97648, 1.33989, 1.73583;
+    slope k |sin b| exp(-kT) = 0.011507, 0.018126, 0.025127 rad/m;
+    |roll| = slope / |1 - r^2 + 2 i zeta r| = 0.057320, 0.021598, 0.012300 rad/m.
+    Hand values to 5 digits: compared to 2e-4.
+    """
+    w = np.array([0.5, 0.65, 0.8])
+    heave, pitch = ship_synth.heave_pitch_rao(w)
+    roll = ship_synth.roll_rao(w)
+    np.testing.assert_allclose(np.abs(heave), [0.94082, 0.76046, 0.23671], rtol=2e-4)
+    np.testing.assert_allclose(np.abs(pitch), [0.022672, 0.038287, 0.048372], rtol=2e-4)
+    np.testing.assert_allclose(np.abs(roll), [0.057320, 0.021598, 0.012300], rtol=2e-4)
+    np.testing.assert_allclose(np.angle(pitch / heave), np.pi / 2, atol=1e-12)  # pitch leads heave (module docs)
+    np.testing.assert_allclose(ship_synth.encounter_frequency(w), [0.61354, 0.84188, 1.09066], rtol=1e-5)
+
+
+@pytest.mark.parametrize("hs, tp", [(3.25, 9.7), (5.0, 12.4)])
+def test_hs_measured_from_the_generated_series(hs, tp):
+    """A 10 cm craft follows the surface (heave RAO within 1e-3 of 1 over [0.5, 5] wp), so its
+    heave series is the sea: Hm0 = 4 std(series) must give Hs. The spread of 4 std over a
+    one-hour record is the finite-record scatter of the random phases: within 2 % for seeds
+    0-5 of both seas; 3 % allowed."""
+    tiny = ship_synth.ShipParticulars(length=0.1, beam=0.05, draught=0.001, speed=0.0, wave_heading=math.pi)
+    w = np.linspace(0.5, 5.0, 50) * 2 * math.pi / tp
+    assert np.abs(np.abs(ship_synth.heave_pitch_rao(w, tiny)[0]) - 1).max() < 1e-3
+    motion = ship_synth.synthesise(hs, tp, 3600.0, seed=4, ship=tiny, rate=4.0)
+    assert 4 * np.std(motion.heave) == pytest.approx(hs, rel=0.03)
