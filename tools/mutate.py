@@ -33,10 +33,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "mutate"
 
+_HARDWARE = (
+    "tests/test_firmware_rules.py", "tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py",
+    # start-up identification through the interface (12 s) is identification's test
+    "--deselect", "tests/test_hw_interface.py::test_startup_identification_through_the_interface",
+)
+
 TARGETS: dict[str, tuple[str, ...]] = {
-    "hardware/firmware.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
-    "hardware/interface.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
-    "hardware/loop.py": ("tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py"),
+    "hardware/firmware.py": _HARDWARE,
+    "hardware/interface.py": _HARDWARE,
+    "hardware/loop.py": _HARDWARE,
     "platform/slmc.py": ("tests/test_slmc.py",),
     "platform/platform_controller.py": ("tests/test_platform_controller.py",),
     "models/valve.py": ("tests/test_valve.py",),
@@ -45,7 +51,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
-"""Module (under ``src/msplab``) -> the test files that cover it."""
+"""Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
 
 STATUSES = ("killed", "survived", "timeout", "no_tests", "suspicious", "skipped", "segfault", "not_checked")
 """mutmut's verdicts as written to ``mutmut-cicd-stats.json``."""
@@ -91,7 +97,7 @@ def run(module: str, max_children: int) -> None:
     where = workdir(module)
     mutmut = Path(sys.executable).parent / "mutmut"
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    print(f"mutate: mutmut on {module} with {', '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
+    print(f"mutate: mutmut on {module} with {' '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
     with open(where / "mutmut.log", "w") as log:
         subprocess.run(
             ["nice", "-n", "15", str(mutmut), "run", "--max-children", str(max_children)],

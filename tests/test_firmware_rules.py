@@ -1,0 +1,292 @@
+"""The node's rules (``msplab.hardware.firmware`` module docstring, thesis 4.1.1) frame by frame.
+
+One :class:`NodeFirmware` is driven with decoded frames and asked for its valve sample by
+sample, so each rule is checked on its own: the 20 ms hold and the watchdog trip, sequence
+counters, arming, the emergency stop, lock-down and the jog, control updates, the
+reference buffer, the timing-violation flag, the encoder (zeroing, index mark, glitches)
+and the glitch guard. Expected values come from the rules as written there and in
+``msplab.dbc``, and from the DAC's 10/65536 V step.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from msplab import twin
+from msplab.hardware.firmware import EncoderGlitch, GlitchGuard, NodeFirmware, TwinRig
+from msplab.hardware.protocol import Frame, Mode, NodeCommand, dac_voltage
+from msplab.platform.controller import ControllerError
+from msplab.platform.slmc import SLMC
+
+V_HI, V_LOW = 0.5, 0.55
+
+
+def node(controller=None):
+    return NodeFirmware(2, controller or SLMC.from_params("thesis", cylinder=1), V_HI, V_LOW)
+
+
+def cmd(command, seq, argument=0):
+    return Frame("NodeCommand", 2, {"command": int(command), "argument": argument, "seq": seq})
+
+
+def valve(u, seq):
+    return Frame("ValveCommand", 2, {"valve_voltage": u, "seq": seq})
+
+
+def armed():
+    n = node()
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    return n
+
+
+# --- glitch guard --------------------------------------------------------------------------
+
+
+def test_glitch_guard_holds_jumps_and_accepts_a_persistent_level():
+    guard = GlitchGuard()  # 3 m/s over 10 ms: 30 mm per sample
+    assert guard.limit == pytest.approx(0.03)
+    assert guard(0.60) == (0.60, False)  # the first reading is accepted
+    assert guard(0.62) == (0.62, False)  # 20 mm: plausible
+    assert guard(math.nan) == (0.62, True)
+    # a jump of 180 mm, then readings that disagree with each other: each restarts the count
+    assert [guard(y) for y in (0.80, 0.90, 0.91, 0.92)] == [(0.62, True)] * 3 + [(0.92, False)]
+    assert guard.accepted == 0.92
+    assert [guard(y) for y in (0.70, 0.71)] == [(0.92, True)] * 2
+    guard.reset()
+    assert math.isnan(guard.accepted) and guard(0.1) == (0.1, False)
+    assert GlitchGuard(max_speed=1.0, dt=0.01, persist=2).limit == pytest.approx(0.01)
+
+
+# --- the 20 ms hold, arming, sequence counters ---------------------------------------------
+
+
+def test_valve_held_two_samples_then_closed_with_one_trip():
+    n = armed()
+    assert n.decide(0) == 5.0 and n.tripped is False  # armed, nothing commanded: closed, no trip
+    n.handle(valve(6.3, 0), 1)
+    assert [n.decide(k) for k in (1, 2)] == [dac_voltage(6.3)] * 2
+    assert n.last_command_tick == 1
+    assert n.decide(3) == 5.0 and n.tripped is True
+    assert n.decide(4) == 5.0 and n.counters["watchdog_trips"] == 1  # one trip, counted once
+    n.handle(valve(4.0, 1), 5)
+    assert n.decide(5) == dac_voltage(4.0) and n.tripped is False
+
+
+def test_sequence_counters_discard_duplicates_and_old_frames():
+    n = armed()
+    n.handle(valve(6.0, 10), 0)
+    n.handle(valve(7.0, 10), 1)  # duplicate
+    n.handle(valve(7.0, 9), 1)  # older
+    assert (n.counters["duplicates"], n.counters["out_of_order"]) == (1, 1)
+    assert n.decide(1) == dac_voltage(6.0) and n.decide(2) == 5.0
+    n.handle(valve(7.0, 11), 3)
+    assert n.decide(3) == dac_voltage(7.0)
+    n.handle(cmd(NodeCommand.ARM, 0), 4)  # NodeCommand seq 0 again: a duplicate, ignored
+    assert n.counters["duplicates"] == 2
+    n.handle(cmd(NodeCommand.ARM, 1), 4)  # re-armed: valve counters start afresh
+    n.handle(valve(6.5, 0), 4)
+    assert n.decide(4) == dac_voltage(6.5)
+
+
+def test_commands_ignored_while_disarmed_and_stopped():
+    n = node()
+    n.handle(valve(6.0, 0), 0)
+    assert n.counters["ignored"] == 1 and n.decide(0) == 5.0
+    n.handle(cmd(NodeCommand.ARM, 0), 1)
+    n.handle(valve(6.0, 1), 1)
+    n.handle(Frame("EmergencyStop", None, {"source": 0}), 1)
+    assert n.estop and n.decide(1) == 5.0
+    n.handle(valve(6.0, 2), 2)
+    assert n.counters["ignored"] == 2 and n.decide(2) == 5.0
+    n.handle(cmd(NodeCommand.ARM, 1), 3)  # arming clears the latch
+    assert not n.estop and n.armed
+    n.handle(valve(6.0, 0), 3)
+    assert n.decide(3) == dac_voltage(6.0)
+    n.handle(cmd(NodeCommand.DISARM, 2), 3)
+    assert n.armed is False and n.decide(3) == 5.0
+
+
+# --- jog, lock-down, control updates -------------------------------------------------------
+
+
+def test_jog_opens_past_the_offset_and_works_in_lockdown():
+    n = armed()
+    n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 0)
+    assert n.decide(0) == dac_voltage(5.0 + V_HI + 0.05) and n.decide(1) == dac_voltage(5.55)
+    assert n.decide(2) == 5.0
+    n.set_lockdown(True)
+    n.handle(valve(8.0, 0), 3)  # PC updates are ignored in lock-down
+    assert n.counters["ignored"] == 1 and n.decide(3) == 5.0
+    n.handle(cmd(NodeCommand.JOG_RETRACT, 2), 4)
+    assert n.decide(4) == dac_voltage(5.0 - V_LOW - 0.05)
+    n.set_lockdown(False)
+    n.handle(valve(8.0, 1), 6)
+    assert n.decide(6) == dac_voltage(8.0)
+
+
+def test_entering_lockdown_drops_the_held_command():
+    n = armed()
+    n.handle(valve(8.0, 0), 0)
+    assert n.decide(0) == dac_voltage(8.0)
+    n.set_lockdown(True)
+    n.set_lockdown(False)
+    assert n.decide(1) == 5.0  # the command of sample 0 was void, though still within 20 ms
+
+
+def test_control_update_sets_offsets_and_a_mode_change_clears_commands():
+    n = armed()
+    update = {"phi": 300.0, "c1": 500.0, "c2": 17.5, "V_hi": 0.6, "V_low": 0.7, "mode": int(Mode.VALVE)}
+    n.handle(Frame("ControlUpdate", 2, update), 0)
+    assert (n.V_hi, n.V_low) == (0.6, 0.7)
+    assert (n.controller.settings.phi, n.controller.settings.c1, n.controller.settings.c2) == (300.0, 500.0, 17.5)
+    assert (n.controller.settings.V_hi, n.controller.settings.V_low) == (0.6, 0.7)
+    n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 0)
+    assert n.decide(0) == dac_voltage(5.65)
+    n.handle(valve(8.0, 0), 1)
+    n.handle(Frame("ControlUpdate", 2, {**update, "mode": int(Mode.REFERENCE)}), 1)
+    assert n.mode == Mode.REFERENCE and n.decide(1) == 5.0  # the valve command went with the mode
+    assert n.tripped is False
+
+
+# --- reference mode and its buffer ---------------------------------------------------------
+
+
+def reference(x, tick, seq):
+    return Frame("ReferenceCommand", 2, {"reference": x, "tick": tick, "seq": seq})
+
+
+def in_reference_mode(buffer=0):
+    n = armed()
+    n.handle(Frame("ControlUpdate", 2, {"phi": 320.0, "c1": 511.0, "c2": 17.5, "V_hi": V_HI, "V_low": V_LOW, "mode": 1}), 0)
+    if buffer:
+        n.handle(cmd(NodeCommand.SET_BUFFER, 1, buffer), 0)
+    n.report(0, int(round(0.6 / twin.ENCODER_STEP)), 0)
+    return n
+
+
+def test_reference_mode_runs_the_onboard_slmc():
+    n = in_reference_mode()
+    n.handle(reference(0.7, 0, 0), 0)
+    slmc = SLMC.from_params("thesis", cylinder=1, phi=320.0, c1=511.0, c2=17.5)
+    expected = slmc.step(0.0, n.position, [0.7])
+    assert n.decide(0) == dac_voltage(expected) and expected > 5.5  # 10 cm to go: opens out
+    assert n.decide(1) != 5.0 and n.decide(2) == 5.0 and n.counters["watchdog_trips"] == 1
+
+
+def test_buffered_reference_acts_when_due_late_and_far_ones_are_dropped():
+    n = in_reference_mode(buffer=50)
+    assert n.buffer_samples == 50
+    n.handle(reference(0.7, 50, 0), 0)  # due in sample 50
+    n.handle(reference(0.7, 300, 1), 0)  # 300 samples ahead: beyond the 255-sample buffer
+    assert n.decide(0) == 5.0 and n.tripped is False  # nothing due yet: closed, not a trip
+    assert n.decide(50) != 5.0 and n.last_command_tick == 50
+    assert n.decide(51) != 5.0 and n.decide(52) == 5.0
+    n.handle(reference(0.7, 40, 2), 60)  # for a past sample
+    assert n.counters["late"] == 1
+    assert n.decide(300) == 5.0  # the far one never went in
+
+
+def test_controller_error_closes_the_valve_and_is_counted():
+    class Failing:
+        def reset(self):
+            pass
+
+        def step(self, t, y, r):
+            raise ControllerError("no")
+
+    n = NodeFirmware(2, Failing(), V_HI, V_LOW)
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    n.mode = Mode.REFERENCE
+    n.report(0, 1000, 0)
+    n.handle(reference(0.7, 0, 0), 0)
+    assert n.decide(0) == 5.0 and n.counters["controller_errors"] == 1 and n.tripped is False
+
+
+# --- status, encoder ------------------------------------------------------------------------
+
+
+def test_position_frame_and_timing_violations():
+    n = armed()
+    f = n.report(65537, 1234, 300)
+    s = f.signals
+    assert (f.name, f.node) == ("Position", 2)
+    assert s["tick"] == 1 and s["rx_errors"] == 300 % 256 and s["armed"] == 1 and s["mode"] == 0
+    assert s["position"] == pytest.approx(1234 * 15 * math.pi / 128e3, rel=1e-12)
+    assert s["timing_violation"] == 0  # the first broadcast after arming
+    assert n.report(65538, 1234, 0).signals["timing_violation"] == 1  # no PC update since the last
+    n.handle(valve(6.0, 0), 65538)
+    assert n.report(65539, 1234, 0).signals["timing_violation"] == 0
+    assert n.counters["timing_violations"] == 1
+    n.decide(65539)
+    n.decide(65540)
+    n.decide(65541)
+    s = n.report(65542, 1234, 0).signals
+    assert (s["watchdog_trip"], s["valve_voltage"], s["estop"], s["lockdown"]) == (1, 5.0, 0, 0)
+
+
+def test_buffered_timing_violation_is_a_missing_due_reference():
+    n = in_reference_mode(buffer=5)
+    n.handle(reference(0.6, 5, 0), 0)
+    n.decide(5)  # the buffered reference begins
+    assert n.report(6, 1600, 0).signals["timing_violation"] == 1  # nothing due at 6
+    n.handle(reference(0.6, 7, 1), 6)
+    assert n.report(7, 1600, 0).signals["timing_violation"] == 0
+
+
+def test_encoder_counts_zeroing_index_and_glitches():
+    n = node()
+    step = twin.ENCODER_STEP
+    assert n.encoder(0.5, 0) == round(0.5 / step)
+    assert n.index_pulse is False
+    assert n.encoder(0.7, 1) == round(0.7 / step) and n.index_pulse is True  # crossed the mark at 0.6 m
+    assert n.encoder(0.71, 2) == round(0.71 / step) and n.index_pulse is False
+    n.handle(cmd(NodeCommand.ZERO_ENCODER, 0), 2)
+    assert n.encoder(0.71, 3) == 0
+    assert n.encoder(0.71 + 10 * step, 4) == 10
+    glitches = [EncoderGlitch(node=2, tick=5, counts=500, samples=2), EncoderGlitch(node=3, tick=5, counts=77)]
+    assert [n.encoder(0.71, k, glitches) for k in (4, 5, 6, 7)] == [0, 500, 500, 0]
+
+
+# --- the rig ---------------------------------------------------------------------------------
+
+
+def test_rig_checks_its_options_and_routes_frames():
+    with pytest.raises(ValueError, match="cylinders = 2"):
+        TwinRig("thesis", cylinders=2)
+    with pytest.raises(ValueError, match=r"silent = \[1\]"):
+        TwinRig("thesis", silent=(1,))
+    rig = TwinRig("thesis", silent=(3,))
+    assert rig.present == (1, 2)
+    assert rig.deliver(Frame("Probe", None, {"requester": 0}))[0].signals == {"present_mask": 0b011, "firmware": 1}
+    rig.deliver(Frame("ValveCommand", 3, {"valve_voltage": 6.0, "seq": 0}))
+    assert rig.counters["unroutable"] == 1
+    assert rig._attitude is None  # lock-down needs both slaves
+    single = TwinRig("thesis", cylinders=1, x0=0.3)
+    assert [n.node for n in single.nodes] == [1] and single.plant.n == 1
+    frames = single.begin_tick()
+    assert [f.name for f in frames] == ["Position"]
+    assert frames[0].signals["position"] == pytest.approx(0.3, abs=twin.ENCODER_STEP / 2)
+    assert single.nodes[0].V_hi == single.params.control.V_hi
+
+
+def test_rig_lockdown_frames_and_history():
+    rig = TwinRig("thesis")
+    for n in rig.nodes:
+        n.handle(Frame("NodeCommand", n.node, {"command": 1, "argument": 0, "seq": 0}), -1)
+    frames = rig.begin_tick()
+    assert [f.name for f in frames] == ["Position"] * 3 and not rig.lockdown
+    from msplab.models.kinematics import inverse_function
+
+    strokes = np.array([float(v) for v in inverse_function()(0.0, 0.0, math.radians(31.0))[:3]])  # beyond 30 deg
+    out = rig._lockdown_check(strokes)
+    assert out == [Frame("LockDown", None, {"active": 1})] and rig.counters["lockdowns"] == 1
+    assert all(n.lockdown for n in rig.nodes)
+    assert rig._lockdown_check(strokes) == []  # no news, no frame
+    assert rig._lockdown_check(np.array([0.6, 0.6, 0.6])) == [Frame("LockDown", None, {"active": 0})]
+    rig.nodes[0].handle(Frame("ValveCommand", 1, {"valve_voltage": 6.0, "seq": 0}), rig.tick)
+    rig.end_tick()
+    h = rig.history.arrays()
+    assert h["t"].tolist() == [0.0] and h["valve"][0].tolist() == [dac_voltage(6.0), 5.0, 5.0]
+    assert h["last_command"][0].tolist() == [0, -1, -1] and h["lockdown"].tolist() == [False]
+    np.testing.assert_allclose(h["x"][0], 0.6)
