@@ -1,0 +1,244 @@
+"""The PC's half of the protocol (``msplab.hardware.interface``) against a recording transport.
+
+Each frame the PC sends and each measurement it makes of the frames it gets are checked
+against the protocol as ``msplab.dbc`` and the interface's docstrings state it: command
+checks (what, where, allowed), sequence counters mod 256, activation (probe, control
+variables of Table 7.1, buffer, arm), the newest position per node, duplicate and
+out-of-order counts, and the real-time clock that carries on while positions are late.
+"""
+
+import math
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from msplab.hardware import interface as iface
+from msplab.hardware.interface import (
+    Command, CommandError, FramePlatform, LinkError, NodeMissingError, TwinPlatform, check_command,
+)
+from msplab.hardware.protocol import DAC_MAX_CODE, DAC_STEP, Frame, Mode, NodeCommand
+from msplab.platform.slmc import SLMC
+
+
+class Recorder:
+    """A transport that records what the PC sends and hands it scripted frames."""
+
+    def __init__(self, present=0b111, realtime=False):
+        self.realtime = realtime
+        self.counters = Counter()
+        self.tick = None if realtime else -1
+        self.sent = []
+        self.present = present
+        self.script = []
+
+    def send(self, frame):
+        self.sent.append(frame)
+
+    def probe(self):
+        return None if self.present is None else Frame("NodeList", None, {"present_mask": self.present, "firmware": 1})
+
+    def receive_tick(self, timeout=0.0):
+        frames = self.script.pop(0) if self.script else []
+        if not self.realtime:
+            self.tick += 1
+        return frames
+
+    def close(self):
+        self.closed = True
+
+
+def position(node, tick, x=0.6, **bits):
+    signals = {"position": x, "valve_voltage": 5.0, "tick": tick % 65536, "armed": 1, "lockdown": 0,
+               "timing_violation": 0, "watchdog_trip": 0, "estop": 0, "index_pulse": 0, "mode": 0, "rx_errors": 0}
+    signals.update(bits)
+    return Frame("Position", node, signals)
+
+
+# --- command checks ------------------------------------------------------------------------
+
+
+def test_valve_commands_are_checked_naming_the_cylinder():
+    ok = check_command(Command(valve=[0.0, 10.0, 5]), 3, Mode.VALVE, 1.2)
+    assert ok.valve.dtype == float and ok.valve.tolist() == [0.0, 10.0, 5.0] and ok.reference is None
+    for bad, where in (([5.0, -0.001, 5.0], 2), ([5.0, 5.0, 10.001], 3), ([math.inf, 5.0, 5.0], 1)):
+        with pytest.raises(CommandError, match=f"valve command for cylinder {where} is .*: must be finite and in \\[0, 10\\] V"):
+            check_command(Command(valve=bad), 3, Mode.VALVE, 1.2)
+    with pytest.raises(CommandError, match="exactly one"):
+        check_command(Command(), 3, Mode.VALVE, 1.2)
+    with pytest.raises(CommandError, match="exactly one"):
+        check_command(Command(valve=[5.0] * 3, reference=[0.6] * 3), 3, Mode.VALVE, 1.2)
+    with pytest.raises(CommandError, match="reference-position mode"):
+        check_command(Command(valve=[5.0] * 3), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match="has 2 values: expected 3"):
+        check_command(Command(valve=[5.0] * 2), 3, Mode.VALVE, 1.2)
+
+
+def test_reference_commands_are_checked_naming_cylinder_and_row():
+    one = check_command(Command(reference=[0.0, 0.6, 1.2]), 3, Mode.REFERENCE, 1.2)
+    assert one.reference.shape == (1, 3) and one.valve is None
+    two = check_command(Command(reference=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]), 3, Mode.REFERENCE, 1.2)
+    np.testing.assert_array_equal(two.reference, [[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]])
+    with pytest.raises(CommandError, match=r"shape \(2, 4\): expected \(P, 3\)"):
+        check_command(Command(reference=np.full((2, 4), 0.6)), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match=r"shape \(0, 3\)"):
+        check_command(Command(reference=np.zeros((0, 3))), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match=r"cylinder 2, 1 samples ahead, is -0.01 m: must be finite and in \[0, 1.2\] m"):
+        check_command(Command(reference=[[0.6, 0.6, 0.6], [0.6, -0.01, 0.6]]), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match=r"cylinder 3, 0 samples ahead, is 1.21 m"):
+        check_command(Command(reference=[0.6, 0.6, 1.21]), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match="valve-voltage mode"):
+        check_command(Command(reference=[0.6] * 3), 3, Mode.VALVE, 1.2)
+
+
+# --- construction and activation -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("cylinders", [(4,), (), (1, 1), (0, 2)])
+def test_bad_cylinder_lists(cylinders):
+    with pytest.raises(ValueError, match="must be distinct node ids from"):
+        FramePlatform(Recorder(), cylinders=cylinders)
+
+
+@pytest.mark.parametrize("buffer, mode, ok", [
+    (0.5, "reference", True), (2.5, "reference", True), (2.51, "reference", False), (-0.01, "reference", False),
+    (math.nan, "reference", False), (0.5, "valve", False),
+])
+def test_buffer_range_and_mode(buffer, mode, ok):
+    if ok:
+        p = FramePlatform(Recorder(), mode=mode, buffer=buffer)
+        assert p.mode == Mode.REFERENCE and p.buffer_samples == round(buffer / 0.01)
+    else:
+        with pytest.raises(ValueError, match="buffer"):
+            FramePlatform(Recorder(), mode=mode, buffer=buffer)
+
+
+def test_activation_sends_table_7_1_buffer_and_arm_with_sequence_numbers():
+    t = Recorder()
+    p = FramePlatform(t, "thesis", cylinders=(2, 3), mode="reference", buffer=0.3)
+    p.activate()
+    assert p.present == (1, 2, 3)
+    names = [(f.name, f.node) for f in t.sent]
+    assert names == [("ControlUpdate", 2), ("NodeCommand", 2), ("NodeCommand", 2)] + [("ControlUpdate", 3), ("NodeCommand", 3), ("NodeCommand", 3)]
+    update = t.sent[0].signals
+    s = SLMC.from_params("thesis", cylinder=1).settings
+    assert update == {"phi": s.phi, "c1": s.c1, "c2": s.c2, "V_hi": s.V_hi, "V_low": s.V_low, "mode": 1}
+    assert t.sent[1].signals == {"command": NodeCommand.SET_BUFFER, "argument": 30, "seq": 0}
+    assert t.sent[2].signals == {"command": NodeCommand.ARM, "argument": 0, "seq": 1}
+    assert t.sent[4].signals["seq"] == 0  # each node has its own counter
+
+
+def test_single_actuator_gets_the_chapter_6_controller():
+    t = Recorder(present=0b001)
+    FramePlatform(t, "thesis", cylinders=(1,)).activate()
+    s = SLMC.from_params("thesis").settings  # params.control, not Table 7.1's cylinder 1
+    assert t.sent[0].signals["phi"] == s.phi and t.sent[0].signals["V_hi"] == s.V_hi
+
+
+def test_activation_errors_name_the_problem():
+    with pytest.raises(LinkError, match="did not answer the probe"):
+        FramePlatform(Recorder(present=None)).activate()
+    with pytest.raises(NodeMissingError, match=r"node\(s\) \[2\] did not answer.*present: \[1, 3\]"):
+        FramePlatform(Recorder(present=0b101)).activate()
+
+
+# --- sending -------------------------------------------------------------------------------
+
+
+def test_sequence_counters_wrap_at_256_and_10_v_is_the_top_code():
+    t = Recorder()
+    p = FramePlatform(t, cylinders=(1,))
+    for _ in range(257):
+        p.write(Command(valve=[10.0]))
+    seqs = [f.signals["seq"] for f in t.sent]
+    assert seqs[:3] == [0, 1, 2] and seqs[255:] == [255, 0]
+    assert t.sent[0].signals["valve_voltage"] == DAC_MAX_CODE * DAC_STEP
+    p.write(Command(valve=[6.0]))
+    assert t.sent[-1].signals["valve_voltage"] == 6.0
+
+
+def test_reference_is_tagged_with_the_sample_it_is_for():
+    t = Recorder()
+    p = FramePlatform(t, mode="reference", buffer=0.5)
+    p.read()
+    p.read()  # tick 1
+    p.write(Command(reference=[[0.5, 0.6, 0.7], [0.0, 0.0, 0.0]]))
+    assert [(f.node, f.signals["reference"], f.signals["tick"]) for f in t.sent] == [(1, 0.5, 51), (2, 0.6, 51), (3, 0.7, 51)]
+    p._tick = 65530
+    p.write(Command(reference=[0.5, 0.6, 0.7]))
+    assert t.sent[-1].signals["tick"] == (65530 + 50) % 65536
+
+
+def test_jog_stop_and_deactivate_frames():
+    t = Recorder()
+    p = FramePlatform(t, cylinders=(1, 3))
+    p.jog(3, 1)
+    p.jog(1, -1)
+    assert [(f.node, f.signals["command"]) for f in t.sent] == [(3, NodeCommand.JOG_EXTEND), (1, NodeCommand.JOG_RETRACT)]
+    for bad in ((2, 1), (1, 0), (1, 2)):
+        with pytest.raises(CommandError, match=r"jog\("):
+            p.jog(*bad)
+    p.emergency_stop()
+    assert t.sent[-1] == Frame("EmergencyStop", None, {"source": 0})
+    p.deactivate()
+    assert [(f.node, f.signals["command"]) for f in t.sent[-2:]] == [(1, NodeCommand.DISARM), (3, NodeCommand.DISARM)]
+    p.close()
+    assert t.closed
+
+
+# --- receiving -----------------------------------------------------------------------------
+
+
+def test_positions_status_and_counts_in_simulated_time():
+    t = Recorder()
+    p = FramePlatform(t, cylinders=(1, 2))
+    t.script = [
+        [position(1, 0, 0.5, armed=1, lockdown=0, timing_violation=1, watchdog_trip=0, estop=0, index_pulse=1, mode=1,
+                  valve_voltage=5.5, rx_errors=7), position(3, 0)],
+        [position(1, 1, 0.51), position(1, 1, 0.52), position(1, 0, 0.4), position(2, 1, 0.7)],
+        [position(1, 2, 0.53), position(1, 3, 0.54)],
+    ]
+    m = p.read()
+    assert (m.tick, m.t) == (0, 0.0) and m.fresh.tolist() == [True, False]
+    assert m.strokes[0] == 0.5 and math.isnan(m.strokes[1]) and m.status[1] is None
+    s = m.status[0]
+    assert (s.node, s.armed, s.lockdown, s.timing_violation, s.watchdog_trip, s.estop, s.index_pulse) == (1, True, False, True, False, False, True)
+    assert (s.mode, s.valve, s.rx_errors) == (1, 5.5, 7)
+    assert m.flag("timing_violation").tolist() == [True, False] and m.flag("index_pulse").tolist() == [True, False]
+    assert p.counters["missing"] == 1
+    m = p.read()
+    assert m.strokes.tolist() == [0.51, 0.7] and m.fresh.all()
+    assert (p.counters["duplicates"], p.counters["out_of_order"]) == (1, 1)
+    m = p.read()  # two positions of node 1 in one read: the newer (tick 3) is not this sample's
+    assert p.counters["skipped"] == 1 and m.tick == 2 and m.fresh.tolist() == [False, False]
+    assert m.strokes[0] == 0.54
+
+
+def test_before_any_position_time_is_nan():
+    p = FramePlatform(Recorder(realtime=True))
+    m = p.read()
+    assert m.tick == -1 and math.isnan(m.t) and np.isnan(m.strokes).all() and not m.fresh.any()
+
+
+def test_real_time_clock_follows_the_nodes_and_carries_on_when_they_are_late(monkeypatch):
+    now = [100.0]
+    monkeypatch.setattr(iface.time, "perf_counter", lambda: now[0])
+    t = Recorder(realtime=True)
+    p = FramePlatform(t, cylinders=(1,))
+    t.script = [[position(1, 10)], [], [position(1, 11)], [position(1, 14)]]
+    assert p.read().tick == 10
+    now[0] += 0.025  # 2.5 samples later, no position: the clock moves on by the wall clock
+    m = p.read()
+    assert m.tick == 12 and not m.fresh[0]
+    now[0] += 0.001  # the late position of 11 arrives: behind the clock, not fresh
+    m = p.read()
+    assert m.tick == 12 and not m.fresh[0] and m.strokes[0] == 0.6
+    now[0] += 0.001  # the nodes ahead of the clock: followed again
+    m = p.read()
+    assert m.tick == 14 and m.fresh[0]
+
+
+def test_twin_platform_defaults_to_its_rig_cylinders():
+    assert TwinPlatform("thesis").cylinders == (1, 2, 3)
+    single = TwinPlatform("thesis", rig_cylinders=1)
+    assert single.cylinders == (1,) and single.rig.plant.n == 1
