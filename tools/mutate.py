@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "mutate"
 
 _HARDWARE = (
-    "tests/test_firmware_rules.py", "tests/test_interface_rules.py", "tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py",
+    "tests/test_firmware_rules.py", "tests/test_interface_rules.py", "tests/test_loop_rules.py", "tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py",
     # start-up identification through the interface (12 s) is identification's test
     "--deselect", "tests/test_hw_interface.py::test_startup_identification_through_the_interface",
 )

@@ -1,0 +1,191 @@
+"""The control loop's safety paths (``msplab.hardware.loop`` module docstring) one at a time.
+
+On the in-process twin, with interfaces that hide positions, flag lock-down or run on the
+wall clock: rejected commands close every valve for that sample, a position more than
+20 ms old closes its cylinder, the emergency stop ends the run after
+:data:`~msplab.hardware.loop.ESTOP_SAMPLES`, the nodes are disarmed whatever happens, the
+log is aligned (position, then the valve held over the next sample) and its counts add up.
+"""
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import pytest
+
+from msplab.hardware import loop
+from msplab.hardware.interface import LinkError, TwinPlatform
+from msplab.hardware.loop import ESTOP_SAMPLES, CylinderControllers, run
+from msplab.platform import make_controller
+from msplab.platform.controller import ControllerError
+
+N = 40
+REF = np.full((N, 3), 0.6) + 0.05 * np.sin(np.arange(N) * 0.1)[:, None]
+
+
+def bank(n=3):
+    return CylinderControllers([make_controller("slmc", "thesis", cylinder=i) for i in range(n)])
+
+
+class Scripted:
+    """A controller that records what it was given and returns ``out(k)`` (V, shape (3,))."""
+
+    def __init__(self, out, preview=1):
+        self.out, self.preview, self.calls = out, preview, []
+
+    def reset(self):
+        self.calls = []
+
+    def step(self, t, y, r):
+        self.calls.append((t, np.array(y), np.array(r)))
+        return self.out(len(self.calls) - 1)
+
+
+class Wrapped:
+    """A TwinPlatform whose measurements pass through ``change(k, m)`` first."""
+
+    def __init__(self, change, realtime=False, **kw):
+        self.inner = TwinPlatform("thesis", **kw)
+        self.change, self.k, self.realtime = change, 0, realtime
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def read(self, timeout=0.0):
+        m = self.change(self.k, self.inner.read(timeout))
+        self.k += 1
+        return m
+
+
+def test_reference_and_mode_errors():
+    with pytest.raises(ValueError, match=r"reference has shape \(2, 2, 2\)"):
+        run(TwinPlatform("thesis"), bank(), np.zeros((2, 2, 2)))
+    with pytest.raises(ValueError, match=r"reference has shape \(0,\)"):
+        run(TwinPlatform("thesis"), bank(), np.zeros(0))
+    with pytest.raises(ValueError, match="duration 0.0 s is 0 samples"):
+        run(TwinPlatform("thesis"), bank(), REF, duration=0.0)
+    with pytest.raises(ValueError, match="needs an interface in reference mode"):
+        run(TwinPlatform("thesis"), None, REF)
+    with pytest.raises(ValueError, match="reference has 2 columns: the onboard mode needs one stroke per cylinder"):
+        run(TwinPlatform("thesis", mode="reference"), None, REF[:, :2])
+    log = run(TwinPlatform("thesis"), bank(), REF, duration=0.1)
+    assert len(log.t) == 10
+
+
+def test_rejected_commands_close_every_valve_for_that_sample():
+    def out(k):
+        if k == 3:
+            return np.array([6.0, math.nan, 6.0])
+        if k == 5:
+            raise ControllerError("gave up")
+        return np.array([6.0, 6.0, 6.0])
+
+    log = run(TwinPlatform("thesis"), Scripted(out), REF[:10])
+    assert np.flatnonzero(log.rejected).tolist() == [3, 5] and log.faults["rejected"] == 2
+    assert log.u[3].tolist() == [5.0] * 3 and log.u[5].tolist() == [5.0] * 3 and log.u[4].tolist() == [6.0] * 3
+    notes = [e for _, e in log.events]
+    assert notes[0].startswith("command rejected, valves closed: valve command for cylinder 2 is nan")
+    assert notes[1] == "command rejected, valves closed: gave up"
+    assert log.events[0][0] == pytest.approx(log.t[3])
+
+
+def test_controller_gets_time_strokes_and_preview():
+    ctrl = Scripted(lambda k: np.full(3, 5.0), preview=3)
+    log = run(TwinPlatform("thesis"), ctrl, REF[:10])
+    t, y, r = ctrl.calls[2]
+    assert t == pytest.approx(log.t[2]) and t == pytest.approx(log.t[0] + 0.02)
+    np.testing.assert_array_equal(y, log.y_used[2])
+    np.testing.assert_array_equal(r, REF[2:5])
+    np.testing.assert_array_equal(ctrl.calls[-1][2], REF[[9, 9, 9]])  # padded with the last row
+    one = Scripted(lambda k: 5.0)
+    run(TwinPlatform("thesis", cylinders=(1,), rig_cylinders=1), one, REF[:5, 0])
+    assert isinstance(one.calls[0][1].item(), float) and one.calls[0][2].shape == (1,)
+
+
+def test_a_cylinder_without_a_position_for_over_20_ms_is_closed():
+    def hide(k, m):  # cylinder 2's positions stop arriving from sample 10
+        if k >= 10:
+            fresh = m.fresh.copy()
+            fresh[1] = False
+            return dataclasses.replace(m, fresh=fresh)
+        return m
+
+    log = run(Wrapped(hide), Scripted(lambda k: np.full(3, 6.0)), REF[:20])
+    # last position of cylinder 2 at sample 9: 10, 20 ms old at samples 10, 11; 30 ms at 12
+    assert log.u[:12, 1].tolist() == [6.0] * 12 and log.u[12:, 1].tolist() == [5.0] * 8
+    assert log.u[:, 0].tolist() == [6.0] * 20
+    assert log.faults["stale_closed"] == 8
+    assert np.isnan(log.y_used[10:, 1]).sum() == 0 and (log.y_used[10:, 1] == log.y_used[9, 1]).all()  # held
+
+
+def test_emergency_stop_ends_the_run_and_the_nodes_are_disarmed():
+    interface = TwinPlatform("thesis")
+    log = run(interface, bank(), REF, stop=lambda k, m: k == 7)
+    assert len(log.t) == 8 + ESTOP_SAMPLES and log.faults["estops"] == 1
+    assert (7 * 0.01, "emergency stop") in [(round(t, 6), e) for t, e in log.events]
+    assert np.isnan(log.u[7:]).all() and np.isfinite(log.u[:7]).all()
+    assert all(n.estop and not n.armed for n in interface.rig.nodes)
+
+
+def test_nodes_are_disarmed_when_the_controller_fails():
+    interface = TwinPlatform("thesis")
+
+    def boom(k):
+        if k == 4:
+            raise RuntimeError("bug")
+        return np.full(3, 6.0)
+
+    with pytest.raises(RuntimeError, match="bug"):
+        run(interface, Scripted(boom), REF)
+    assert not any(n.armed for n in interface.rig.nodes)
+
+
+def test_log_alignment_and_counts():
+    interface = TwinPlatform("thesis")
+    log = run(interface, bank(), REF[:20])
+    h = interface.rig.history.arrays()
+    np.testing.assert_array_equal(log.u_applied, h["valve"][:20])  # the last one from a final read
+    assert log.tick.tolist() == list(range(20)) and log.t.tolist() == pytest.approx(np.arange(20) * 0.01)
+    assert log.fresh.all() and log.faults["missing"] == 0 and log.faults["timing_violations"] == 0
+    assert np.isfinite(log.busy).all() and (np.diff(log.wall) >= 0).all()
+    short = log.trimmed(5)
+    assert short.y.shape == (5, 3) and short.u_applied.shape == (5, 3) and short.faults is log.faults
+
+
+def test_lockdown_is_logged_when_entered_and_left():
+    def flag(k, m):
+        if 5 <= k < 9:
+            status = tuple(dataclasses.replace(s, lockdown=True) for s in m.status)
+            return dataclasses.replace(m, status=status)
+        return m
+
+    log = run(Wrapped(flag), bank(), REF[:15])
+    assert log.lockdown[:, 0].tolist() == [False] * 5 + [True] * 4 + [False] * 6
+    assert [e for _, e in log.events] == ["lock-down entered", "lock-down left"]
+    assert [round(t, 6) for t, _ in log.events] == [0.05, 0.09] and log.faults["lockdowns"] == 1
+
+
+def test_real_time_loop_keeps_10_ms_and_counts_an_overrun():
+    def slow(k):
+        if k == 5:
+            time.sleep(0.05)
+        return np.full(3, 5.0)
+
+    t0 = time.perf_counter()
+    log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(slow), REF[:30])
+    assert time.perf_counter() - t0 >= 0.29  # 30 samples of 10 ms, slept out
+    assert log.faults["overruns"] >= 1
+    assert np.median(np.diff(log.wall)) == pytest.approx(0.01, abs=0.003)
+
+
+def test_real_time_loop_gives_up_without_positions(monkeypatch):
+    monkeypatch.setattr(loop, "FIRST_MEASUREMENT_TIMEOUT", 0.05)
+
+    def nothing(k, m):
+        return dataclasses.replace(m, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
+
+    interface = Wrapped(nothing, realtime=True)
+    with pytest.raises(LinkError, match=r"no position from node\(s\) \[1, 2, 3\] within 0.05 s of arming"):
+        run(interface, bank(), REF)
+    assert not any(n.armed for n in interface.inner.rig.nodes)
