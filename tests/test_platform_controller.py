@@ -79,16 +79,21 @@ def test_lockdown_closes_every_valve_and_recovers():
 
 
 def test_twin_cylinders_open_at_table_7_1_offsets():
-    """The platform twin's cylinders (dead band moved to Table 7.1) read back Table 7.1's
-    offsets through the ramp test of fig. 5.9 (0.1 V/s until 2.5 cm/s), to 0.03 V (the first-
-    order dead-band shift ignores how gravity and friction move the reading)."""
+    """The platform twin's cylinders have their dead band moved to Table 7.1's offsets (a
+    first-order shift that ignores how gravity and friction move the reading): a calibration,
+    so what the ramp test of fig. 5.9 (0.1 V/s until 2.5 cm/s) reads back is pinned as a
+    regression, to the ramp's 1 mV per sample. The read-back lies 3-24 mV from Table 7.1
+    (0.74/0.58, 0.50/0.55, 0.55/0.78 V): the shift's own error, not a measurement."""
     params = preset("thesis")
-    for act, cyl in zip(cylinder_actuators(params), params.cylinders):
+    read_back = [(0.747, 0.557), (0.505, 0.555), (0.556, 0.756)]  # this commit's calibration
+    for act, cyl, pinned in zip(cylinder_actuators(params), params.cylinders, read_back):
         plant = twin.Twin([act])
-        for direction, expected in (("up", cyl.V_hi), ("down", cyl.V_low)):
+        for direction, table, value in (("up", cyl.V_hi, pinned[0]), ("down", cyl.V_low, pinned[1])):
             ex = experiments.ramp(0.1, direction, 12.0, act.stroke)
             res = plant.simulate(ex.u_valve, ex.x0)
-            assert openloop.ramp_offset(ex.u_valve, res.y[1:, 0], direction) == pytest.approx(expected, abs=0.03)
+            got = openloop.ramp_offset(ex.u_valve, res.y[1:, 0], direction)
+            assert got == pytest.approx(value, abs=1.5e-3)
+            assert abs(got - table) <= 0.025
 
 
 def test_pipeline_references_are_ones_the_controller_takes(tmp_path):

@@ -181,3 +181,39 @@ def test_failed_newton_step_is_redone_finer(thesis, monkeypatch):
     fine = twin.single(thesis, substeps=10).simulate(np.full(300, 10.0), 0.6)
     assert r.x[-1, 0] == pytest.approx(fine.x[-1, 0], abs=1e-6)
     assert abs(r.x[-1, 0] - 1.2) < 1e-3
+
+
+# --- calibration kept apart from prediction ------------------------------------------------
+# The default valve (overlap, null offset, rounded edge, C_v) was fitted so that the thesis's
+# own two tests give K_v = 0.647 m/(V s) and offsets 0.590 / 0.780 V (msplab.models.valve).
+# Those four figures are calibration targets: pinned here as regressions, to the precision
+# of the measurement (a few standard errors of the fitted slope; the ramp's 1 mV per sample).
+# Predictions are figures the calibration did not use.
+
+
+def _step_slope(params, u):
+    e = experiments.step(u, 5.0, 0.59, 0.78)
+    r = twin.single(params).simulate(e.u_valve, e.x0)
+    return openloop._steady_slope(r.t, r.y[:, 0], 1.2)[:2]
+
+
+def test_calibration_regression_kv_and_offsets(thesis):
+    # calibrated values of this commit (valve.py docstring: 0.647 / 0.631 m/(V s), 0.590 / 0.780 V)
+    for u, kv in ((0.5, 0.64690), (-0.5, 0.63080)):
+        slope, std = _step_slope(thesis, u)
+        assert slope / u == pytest.approx(kv, abs=3 * std / abs(u) + 5e-6)  # + rounding of the pinned value
+    up, _ = run_ramp(thesis, "up")
+    down, _ = run_ramp(thesis, "down")
+    assert up == pytest.approx(0.590, abs=1.5e-3) and down == pytest.approx(0.780, abs=1.5e-3)
+
+
+def test_prediction_velocity_at_other_openings_and_retraction_slower(thesis):
+    """Not calibrated: (5.25)'s linear K_v u beyond the 0.1 V rounded edge (u = 1 and 2 V),
+    less than K_v u inside it (u = 0.25 V: part of the travel is still on the rounded edge),
+    and retraction slower than extension at every opening (gravity is carried by chamber A)."""
+    kv = _step_slope(thesis, 0.5)[0] / 0.5
+    for u in (1.0, 2.0):
+        assert _step_slope(thesis, u)[0] / u == pytest.approx(kv, rel=0.05)
+    assert 0.8 * kv < _step_slope(thesis, 0.25)[0] / 0.25 < kv
+    for u in (0.5, 1.0):
+        assert -_step_slope(thesis, -u)[0] < _step_slope(thesis, u)[0]
