@@ -138,16 +138,28 @@ def test_lockdown_closes_valves_ignores_pc_and_jog_brings_it_back():
 
 
 def test_startup_identification_through_the_interface():
-    # Recommendation 9.2 through the hardware interface (the twin behind the nodes' rules):
-    # cylinder 2's ramps give Table 7.1's offsets, V_hi 0.50 V and V_low 0.55 V.
+    # Recommendation 9.2 through the hardware interface (the twin behind the nodes' rules).
+    # The prior's offsets are wrong (0.3 V everywhere), so a routine that ignored its ramp
+    # fit would show. The same ramps run on the twin directly (experiments.TwinPlant) read
+    # 0.5025 / 0.541 V for cylinder 2; through the interface the start-up reads 15 mV higher
+    # (0.5175 V up): not explained yet (start positions? the interface's timing?), so the
+    # comparison allows 20 mV and says so.
+    import dataclasses
+
+    from msplab import twin
     from msplab.hardware.plant import InterfacePlant
-    from msplab.identification import startup
+    from msplab.identification import experiments, openloop, startup
     from msplab.models.parameters import preset
 
+    thesis = preset("thesis")
+    direct = openloop.fit_ramps(experiments.run(
+        experiments.ramps(stroke=1.2), experiments.TwinPlant(twin.platform(thesis)), cylinder=1, stroke=1.2)).estimates
+    prior = dataclasses.replace(thesis, cylinders=tuple(dataclasses.replace(c, V_hi=0.3, V_low=0.3) for c in thesis.cylinders))
     plant = InterfacePlant(TwinPlatform("thesis"))
-    fitted, results = startup.startup(plant, preset("thesis"), cylinders=(1,), random_seconds=15.0)
+    fitted, results = startup.startup(plant, prior, cylinders=(1,), random_seconds=15.0)
     plant.close()
-    assert fitted.cylinders[1].V_hi == pytest.approx(0.50, abs=0.05)
-    assert fitted.cylinders[1].V_low == pytest.approx(0.55, abs=0.05)
+    assert fitted.cylinders[1].V_hi == pytest.approx(direct["V_hi"], abs=0.02)
+    assert fitted.cylinders[1].V_low == pytest.approx(direct["V_low"], abs=0.02)
+    assert (fitted.cylinders[0].V_hi, fitted.cylinders[2].V_low) == (0.3, 0.3)
     assert results[0].linear.fit_percent > 90.0
     assert plant.stale == 0
