@@ -38,11 +38,14 @@ def test_linear_fit_validates_and_errors_shrink(far, far_kv, thesis):
 
 
 def test_nonlinear_fit_recovers_twin_parameters(far, thesis):
+    # The fit's model is the twin's own (other parameters, encoder noise 0.2 mm, pressure
+    # noise 1 kPa): each estimate must lie within 3 of its reported standard errors of the
+    # truth (at this commit all lie within 1; the standard errors are 0.003-2.6 % of the values).
     report = nonlinear.fit_nonlinear(_log(far, 9), thesis)
     a = far.actuator
-    assert report.estimates["Cv"] == pytest.approx(a.Cv, rel=0.05)
-    for name, truth in (("F_static", a.F_static), ("F_coulomb", a.F_coulomb), ("beta", a.beta), ("mass", a.mass)):
-        assert report.estimates[name] == pytest.approx(truth, rel=0.15), name
+    for name, truth in (("Cv", a.Cv), ("F_static", a.F_static), ("F_coulomb", a.F_coulomb), ("beta", a.beta), ("mass", a.mass)):
+        assert abs(report.estimates[name] - truth) <= 3 * report.std[name], name
+        assert report.std[name] < 0.05 * truth, name  # and the check is tight: std under 5 %
     assert report.fit_percent_validation > 90.0
     assert report.params.actuator.mass == pytest.approx(report.estimates["mass"])
 
@@ -67,12 +70,16 @@ def test_load_fit_on_twin_pressures(far):
 
 
 def test_startup_on_platform_twin(thesis):
+    # The platform twin's cylinders carry Table 7.1's offsets (cylinder 2: V_hi 0.5 V, V_low
+    # 0.55 V), moved there by a first-order dead-band shift that reads back within 25 mV
+    # (tests/test_platform_controller.py). The prior's offsets are wrong (0.3 V), so the
+    # result must come from the ramps.
+    prior = dataclasses.replace(thesis, cylinders=tuple(dataclasses.replace(c, V_hi=0.3, V_low=0.3) for c in thesis.cylinders))
     plant = experiments.TwinPlant(twin.platform(thesis, shared_supply=False))
-    fitted, results = startup.startup(plant, thesis, cylinders=(1,), random_seconds=15.0)
-    # The platform twin's cylinders carry Table 7.1's offsets; cylinder 2: V_hi 0.5 V, V_low 0.55 V.
-    assert fitted.cylinders[1].V_hi == pytest.approx(0.50, abs=0.05)
-    assert fitted.cylinders[1].V_low == pytest.approx(0.55, abs=0.05)
-    assert fitted.cylinders[0] == thesis.cylinders[0]
+    fitted, results = startup.startup(plant, prior, cylinders=(1,), random_seconds=15.0)
+    assert fitted.cylinders[1].V_hi == pytest.approx(0.50, abs=0.025)
+    assert fitted.cylinders[1].V_low == pytest.approx(0.55, abs=0.025)
+    assert fitted.cylinders[0] == prior.cylinders[0]
     assert results[0].linear.fit_percent > 90.0
 
 
