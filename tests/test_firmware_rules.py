@@ -290,3 +290,9 @@ def test_rig_lockdown_frames_and_history():
     assert h["t"].tolist() == [0.0] and h["valve"][0].tolist() == [dac_voltage(6.0), 5.0, 5.0]
     assert h["last_command"][0].tolist() == [0, -1, -1] and h["lockdown"].tolist() == [False]
     np.testing.assert_allclose(h["x"][0], 0.6)
+
+
+def test_strokes_without_a_pose_lock_the_platform_down():
+    # an encoder fault can report strokes no pose has (0, 1.2, 0 m): lock-down, not a crash
+    rig = TwinRig("thesis")
+    assert rig._lockdown_check(np.array([0.0, 1.2, 0.0])) == [Frame("LockDown", None, {"active": 1})]

@@ -190,3 +190,27 @@ def test_lockdowns_are_counted_and_reset():
     assert pc.locked is False and pc.lockdowns == 0
     assert pc.measured.shape == (3,) and np.isnan(pc.measured).all()
     assert pc.stroke_reference.shape == (3,) and np.isnan(pc.stroke_reference).all()
+
+
+def test_strokes_without_a_pose_lock_down_instead_of_raising():
+    # (0, 1.2, 0) m: no platform pose has these strokes. The forward Newton solve fails; the
+    # attitude must say so (NaN), the controller lock down, the forward kinematics name it.
+    # (Found by mutation testing: the solver raised a RuntimeError here before.)
+    class NoPreview:
+        def reset(self):
+            pass
+
+        def step(self, t, y, r):
+            return 6.0
+
+    impossible = np.array([0.0, 1.2, 0.0])
+    pc = PlatformController.from_params()
+    shown = pc.attitude(impossible)
+    assert shown.shape == (3,) and np.isnan(shown).all()
+    np.testing.assert_array_equal(pc.step(0.0, impossible, np.array([H, 0.0, 0.0])), np.full(3, 5.0))
+    assert pc.locked is True and pc.lockdowns == 1
+    with pytest.raises(kinematics.WorkspaceError, match=r"sample 0: no pose found for strokes \(0, 1.2, 0\) m"):
+        kinematics.forward([0.0], [1.2], [0.0])
+    # cylinder controllers without a preview attribute read one row
+    plain = PlatformController([NoPreview(), NoPreview(), NoPreview()], preset("thesis").geometry)
+    assert plain.preview == 1

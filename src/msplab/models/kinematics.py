@@ -275,7 +275,7 @@ def forward_chunk_function(geometry: PlatformGeometry | None = None, chunk: int 
     solver = ca.rootfinder(
         "forward_newton", "fast_newton",
         {"x": ca.vec(xs), "p": ca.vec(ps), "g": ca.vec(residual(xs, ps))},
-        {"abstol": 1e-12, "abstolStep": 1e-12, "max_iter": 50},
+        {"abstol": 1e-12, "abstolStep": 1e-12, "max_iter": 50, "error_on_fail": False},  # a failed solve shows in `worst`
     )
     # (7.23) first guess; the arcsin argument is limited to [-1, 1] for strokes implying a
     # pitch beyond 90 degrees - those fail the lock-down check afterwards, nothing is hidden.
