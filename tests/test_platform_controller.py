@@ -201,6 +201,7 @@ def test_strokes_without_a_pose_lock_down_instead_of_raising():
             pass
 
         def step(self, t, y, r):
+            self.seen = (t, y, np.array(r))
             return 6.0
 
     impossible = np.array([0.0, 1.2, 0.0])
@@ -214,3 +215,8 @@ def test_strokes_without_a_pose_lock_down_instead_of_raising():
     # cylinder controllers without a preview attribute read one row
     plain = PlatformController([NoPreview(), NoPreview(), NoPreview()], preset("thesis").geometry)
     assert plain.preview == 1
+    # each gets the sample time, its measured stroke and its column of stroke references
+    level = _strokes(H, 0.0, 0.0)
+    np.testing.assert_array_equal(plain.step(2.5, level, np.array([H, 0.0, 0.0])), np.full(3, 6.0))
+    t, y, r = plain.cylinders[2].seen
+    assert t == 2.5 and y == level[2] and r.tolist() == [plain.stroke_reference[2]]
