@@ -171,6 +171,7 @@ def test_reference_mode_runs_the_onboard_slmc():
     slmc = SLMC.from_params("thesis", cylinder=1, phi=320.0, c1=511.0, c2=17.5)
     expected = slmc.step(0.0, n.position, [0.7])
     assert n.decide(0) == dac_voltage(expected) and expected > 5.5  # 10 cm to go: opens out
+    assert n.tripped is False
     assert n.decide(1) != 5.0 and n.decide(2) == 5.0 and n.counters["watchdog_trips"] == 1
 
 
@@ -296,3 +297,73 @@ def test_strokes_without_a_pose_lock_the_platform_down():
     # an encoder fault can report strokes no pose has (0, 1.2, 0 m): lock-down, not a crash
     rig = TwinRig("thesis")
     assert rig._lockdown_check(np.array([0.0, 1.2, 0.0])) == [Frame("LockDown", None, {"active": 1})]
+
+
+class Recording:
+    """An onboard controller that records its calls (t, y, r) and returns 6 V."""
+
+    def __init__(self):
+        self.calls = []
+
+    def reset(self):
+        pass
+
+    def configure(self, **changes):
+        pass
+
+    def step(self, t, y, r):
+        self.calls.append((t, y, list(r)))
+        return 6.0
+
+
+def test_onboard_controller_gets_time_position_and_reference_and_glitches_are_counted():
+    n = NodeFirmware(2, Recording(), V_HI, V_LOW)
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    n.mode = Mode.REFERENCE
+    counts = int(round(0.6 / twin.ENCODER_STEP))
+    n.report(7, counts, 0)
+    n.handle(reference(0.65, 7, 0), 7)
+    assert n.decide(7) == dac_voltage(6.0) and n.tripped is False
+    assert n.controller.calls == [(pytest.approx(0.07), pytest.approx(counts * twin.ENCODER_STEP), [0.65])]
+    for k, jump in ((8, 600), (9, 1200)):  # 220 mm and 440 mm jumps: held back, counted
+        n.report(k, counts + jump, 0)
+        n.handle(reference(0.65, k, k), k)
+        n.decide(k)
+    assert n.counters["glitches"] == 2
+    assert n.controller.calls[-1][1] == pytest.approx(counts * twin.ENCODER_STEP)  # the last good reading
+
+
+def test_controller_errors_are_counted_each_time():
+    class Failing(Recording):
+        def step(self, t, y, r):
+            raise ControllerError("no")
+
+    n = NodeFirmware(2, Failing(), V_HI, V_LOW)
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    n.mode = Mode.REFERENCE
+    n.report(0, 1000, 0)
+    for k in (0, 1):
+        n.handle(reference(0.7, k, k), k)
+        assert n.decide(k) == 5.0
+    assert n.counters["controller_errors"] == 2
+
+
+def test_lockdown_in_buffered_reference_mode_and_after():
+    n = in_reference_mode(buffer=5)
+    n.handle(reference(0.7, 5, 0), 0)
+    n.set_lockdown(True)  # drops the buffered reference too
+    assert n.decide(5) == 5.0
+    n.set_lockdown(False)
+    n.handle(reference(0.7, 12, 1), 7)
+    assert n.decide(12) != 5.0
+
+
+def test_master_locks_down_on_pitch_alone_and_counts_each_lockdown():
+    from msplab.models.kinematics import inverse_function
+
+    rig = TwinRig("thesis")
+    pitched = np.array([float(v) for v in inverse_function()(0.0, math.radians(31.0), 0.0)[:3]])
+    level = np.array([0.6, 0.6, 0.6])
+    for strokes in (pitched, level, pitched):
+        rig._lockdown_check(strokes)
+    assert rig.lockdown and rig.counters["lockdowns"] == 2
