@@ -33,16 +33,24 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "mutate"
 
-_HARDWARE = (
-    "tests/test_firmware_rules.py", "tests/test_interface_rules.py", "tests/test_loop_rules.py", "tests/test_bus_safety.py", "tests/test_hw_interface.py", "tests/test_hw_faults.py",
-    # start-up identification through the interface (12 s) is identification's test
-    "--deselect", "tests/test_hw_interface.py::test_startup_identification_through_the_interface",
-)
+
+def _hardware(*rules: str) -> tuple[str, ...]:
+    """The test files of a hardware module: its own rule tests, then the runs over the bus."""
+    return (
+        *rules, "tests/test_bus_safety.py", "tests/test_hw_interface.py",
+        # start-up identification through the interface (12 s) is identification's test; the
+        # fault runs of test_hw_faults.py (20 s, the same rules under link faults) are left out
+        # to keep a module's run within the hour on two shared cores
+        "--deselect", "tests/test_hw_interface.py::test_startup_identification_through_the_interface",
+    )
+
 
 TARGETS: dict[str, tuple[str, ...]] = {
-    "hardware/firmware.py": _HARDWARE,
-    "hardware/interface.py": _HARDWARE,
-    "hardware/loop.py": _HARDWARE,
+    "hardware/firmware.py": _hardware(
+        "tests/test_firmware_rules.py", "tests/test_interface_rules.py", "tests/test_loop_rules.py"
+    ),
+    "hardware/interface.py": _hardware("tests/test_interface_rules.py"),
+    "hardware/loop.py": _hardware("tests/test_loop_rules.py"),
     "platform/slmc.py": ("tests/test_slmc.py",),
     "platform/platform_controller.py": ("tests/test_platform_controller.py",),
     "models/valve.py": ("tests/test_valve.py",),
