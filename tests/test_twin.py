@@ -89,19 +89,23 @@ def test_sticks_below_static_friction_and_slips_above(thesis, net, moves):
 
 
 def test_closed_valve_holds_apart_from_leakage(thesis):
+    """With the valve at 5 V only leakage moves the piston. Bound, independent of the valve
+    code: chamber A's energy balance (5.12) with its pressure not falling gives
+    p_A V_A' <= R T mdot_in,A, and mdot_in,A is at most the supply land's leak area (the
+    documented law by hand, tests/test_valve.py) passing choked flow psi_max = 0.4842 from
+    P_s; so x' <= R T mdot / (p_A,min A_A). Over 10 s that is 4.8 cm; the twin creeps 2 mm
+    (static friction holds it for 7 s, then it slides slowly): the bound is a bound, 24x wide."""
+    from test_valve import _hand_area
+
     tw = twin.single(thesis)
     r = tw.simulate(np.full(1000, 5.0), 0.6)
     a = thesis.actuator
-    # Bound from the leak paths: all four land areas at 5 V passing choked supply air at
-    # the lowest chamber density seen, spread over the smaller piston area, for 10 s.
-    out = valve(a)(u_valve=5.0, p_A=3e5, p_B=3e5, p_supply=7e5)
-    area = sum(float(out[k]) for k in ("area_SA", "area_AE", "area_SB", "area_BE"))
-    mdot = area * 0.4842 * a.P_supply * np.sqrt(2 / (a.R * a.T))
-    rho = min(r.p_A.min(), r.p_B.min()) / (a.R * a.T)
-    bound = mdot / rho / a.area_B * 10.0
+    assert np.all(np.diff(r.p_A[:, 0]) >= -1.0)  # the bound's premise: p_A does not fall (1 Pa)
+    mdot = _hand_area(a, 5.0) * 0.4842 * a.P_supply * np.sqrt(2 / (a.R * a.T))
+    bound = a.R * a.T * mdot / (r.p_A[:, 0].min() * a.area_A) * 10.0
     drift = np.abs(r.x[:, 0] - 0.6).max()
-    assert drift < bound
-    assert drift < 0.02  # and the leak is small: under 2 cm in 10 s
+    assert drift < bound < 0.05
+    assert drift < 0.0025  # the leak is small: 2 mm in 10 s at this commit
 
 
 def test_pressures_stay_within_atmosphere_and_supply(thesis):
