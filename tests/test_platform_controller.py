@@ -220,3 +220,11 @@ def test_strokes_without_a_pose_lock_down_instead_of_raising():
     np.testing.assert_array_equal(plain.step(2.5, level, np.array([H, 0.0, 0.0])), np.full(3, 6.0))
     t, y, r = plain.cylinders[2].seen
     assert t == 2.5 and y == level[2] and r.tolist() == [plain.stroke_reference[2]]
+
+
+@pytest.mark.parametrize("pitch, roll", [(5.0, 3.0), (-5.0, -3.0), (5.0, -3.0), (-5.0, 3.0)])
+def test_attitude_round_trip_in_every_quadrant(pitch, roll):
+    # the sway b = L3 sin(pitch) sin(roll) takes either sign; the attitude does not depend on it
+    pc = PlatformController.from_params()
+    row = np.array([H, math.radians(pitch), math.radians(roll)])
+    np.testing.assert_allclose(pc.attitude(pc.stroke_references(row[None])[0]), row, atol=1e-9)
