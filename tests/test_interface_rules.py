@@ -8,6 +8,7 @@ out-of-order counts, and the real-time clock that carries on while positions are
 """
 
 import math
+import time
 from collections import Counter
 
 import numpy as np
@@ -242,3 +243,37 @@ def test_twin_platform_defaults_to_its_rig_cylinders():
     assert TwinPlatform("thesis").cylinders == (1, 2, 3)
     single = TwinPlatform("thesis", rig_cylinders=1)
     assert single.cylinders == (1,) and single.rig.plant.n == 1
+
+
+def test_real_time_read_waits_for_every_cylinder_within_its_timeout():
+    class Asked(Recorder):
+        def __init__(self):
+            super().__init__(realtime=True)
+            self.asked = []
+
+        def receive_tick(self, timeout=0.0):
+            self.asked.append(timeout)
+            return super().receive_tick(timeout)
+
+    t = Asked()
+    p = FramePlatform(t, cylinders=(1, 2))
+    t.script = [[position(1, 5)], [], [position(2, 5)]]  # node 2's position comes two polls later
+    m = p.read(timeout=0.5)
+    assert m.fresh.tolist() == [True, True] and m.tick == 5
+    assert t.asked[0] == 0.5 and len(t.asked) == 3 and all(0 < left <= 0.5 for left in t.asked[1:])
+    t.script = [[position(1, 6)]]  # node 2 never comes: read gives up after its timeout
+    start = time.perf_counter()
+    m = p.read(timeout=0.05)
+    assert 0.05 <= time.perf_counter() - start < 1.0 and not m.fresh[1]
+
+
+def test_twin_platform_uses_the_given_parameter_set():
+    import dataclasses
+
+    from msplab.models.parameters import preset
+
+    thesis = preset("thesis")
+    other = dataclasses.replace(thesis, cylinders=tuple(dataclasses.replace(c, phi=c.phi + 10.0) for c in thesis.cylinders))
+    p = TwinPlatform(other)
+    assert p.params is other and p.rig.params is other
+    assert p.rig.nodes[0].controller.settings.phi == 260.0
