@@ -35,14 +35,13 @@ OUT = ROOT / "out" / "mutate"
 
 
 def _hardware(*rules: str) -> tuple[str, ...]:
-    """The test files of a hardware module: its own rule tests, then the runs over the bus."""
-    return (
-        *rules, "tests/test_bus_safety.py", "tests/test_hw_interface.py",
-        # start-up identification through the interface (12 s) is identification's test; the
-        # fault runs of test_hw_faults.py (20 s, the same rules under link faults) are left out
-        # to keep a module's run within the hour on two shared cores
-        "--deselect", "tests/test_hw_interface.py::test_startup_identification_through_the_interface",
-    )
+    """The test files of a hardware module: its own rule tests, then the bus checker's runs.
+
+    Left out to keep a module's run within the hour on two shared cores (each would be run
+    for nearly every mutant): test_hw_interface.py's closed-loop runs (8 s) and the fault
+    runs of test_hw_faults.py (20 s), which check the same rules end to end.
+    """
+    return (*rules, "tests/test_bus_safety.py")
 
 
 TARGETS: dict[str, tuple[str, ...]] = {
