@@ -18,7 +18,7 @@ from msplab.hardware import interface as iface
 from msplab.hardware.interface import (
     Command, CommandError, FramePlatform, LinkError, NodeMissingError, TwinPlatform, check_command,
 )
-from msplab.hardware.protocol import DAC_MAX_CODE, DAC_STEP, Frame, Mode, NodeCommand
+from msplab.hardware.protocol import DAC_MAX_CODE, DAC_STEP, Frame, Mode, NodeCommand, dac_voltage
 from msplab.platform.slmc import SLMC
 
 
@@ -243,6 +243,22 @@ def test_twin_platform_defaults_to_its_rig_cylinders():
     assert TwinPlatform("thesis").cylinders == (1, 2, 3)
     single = TwinPlatform("thesis", rig_cylinders=1)
     assert single.cylinders == (1,) and single.rig.plant.n == 1
+
+
+def test_twin_platform_steps_its_rig_one_sample_per_read():
+    p = TwinPlatform("thesis", silent=(3,), cylinders=(1, 2))
+    assert p.transport.realtime is False and p.transport.tick == -1
+    p.activate()
+    assert p.present == (1, 2) and p.rig.tick == -1  # the probe's answer came back at once
+    ticks = []
+    for k in range(3):
+        m = p.read()
+        ticks.append(m.tick)
+        p.write(Command(valve=[6.0, 5.0]))
+    assert ticks == [0, 1, 2] and p.transport.tick == 2 and m.fresh.all()
+    p.read()
+    assert p.rig.history.arrays()["valve"][:, 0].tolist() == [dac_voltage(6.0)] * 3
+    p.close()
 
 
 def test_real_time_read_waits_for_every_cylinder_within_its_timeout():
