@@ -189,3 +189,60 @@ def test_real_time_loop_gives_up_without_positions(monkeypatch):
     with pytest.raises(LinkError, match=r"no position from node\(s\) \[1, 2, 3\] within 0.05 s of arming"):
         run(interface, bank(), REF)
     assert not any(n.armed for n in interface.inner.rig.nodes)
+
+
+def test_first_measurement_is_a_fresh_sample_after_one_already_seen():
+    from msplab.hardware.interface import Measurement
+
+    def m(tick, fresh):
+        return Measurement(tick * 0.01, tick, np.full(3, 0.6), np.full(3, fresh), (None,) * 3)
+
+    class Script:
+        cylinders = (1, 2, 3)
+
+        def __init__(self, *measurements):
+            self.left = list(measurements)
+
+        def read(self, timeout=0.0):
+            return self.left.pop(0)
+
+    # a stale repeat of the same sample is not enough; the next fresh sample is
+    assert loop._first_measurement(Script(m(0, False), m(0, True), m(1, True), m(2, True))).tick == 1
+    # the first sample seen is never taken, however fresh (its deadline may be long gone)
+    assert loop._first_measurement(Script(m(5, True), m(6, True))).tick == 6
+
+
+def test_cylinder_controllers_preview_and_inputs():
+    class Looking:
+        def __init__(self, preview=None):
+            if preview is not None:
+                self.preview = preview
+            self.seen = []
+
+        def reset(self):
+            pass
+
+        def step(self, t, y, r):
+            self.seen.append((t, y, np.array(r)))
+            return 5.5
+
+    plain = CylinderControllers([Looking(), Looking()])
+    assert plain.preview == 1
+    bank_ = CylinderControllers([Looking(), Looking(4)])
+    assert bank_.preview == 4
+    u = bank_.step(0.25, np.array([0.1, 0.2]), np.array([[1.0, 2.0], [3.0, 4.0]]))
+    assert u.tolist() == [5.5, 5.5]
+    t, y, r = bank_.controllers[1].seen[0]
+    assert (t, y, r.tolist()) == (0.25, 0.2, [2.0, 4.0])
+
+
+def test_giving_up_is_prompt(monkeypatch):
+    monkeypatch.setattr(loop, "FIRST_MEASUREMENT_TIMEOUT", 0.05)
+
+    def nothing(k, m):
+        return dataclasses.replace(m, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
+
+    start = time.perf_counter()
+    with pytest.raises(LinkError):
+        run(Wrapped(nothing, realtime=True), bank(), REF)
+    assert time.perf_counter() - start < 0.45  # polled every 0.2 ms, not every 0.5 s
