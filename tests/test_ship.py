@@ -355,3 +355,49 @@ def test_hs_measured_from_the_generated_series(hs, tp):
     assert np.abs(np.abs(ship_synth.heave_pitch_rao(w, tiny)[0]) - 1).max() < 1e-3
     motion = ship_synth.synthesise(hs, tp, 3600.0, seed=4, ship=tiny, rate=4.0)
     assert 4 * np.std(motion.heave) == pytest.approx(hs, rel=0.03)
+
+
+def test_sea_components_sample_the_spectrum_bin_by_bin():
+    """sea_components: one component per equal bin of [0.5, 5] wp at a uniform random place in
+    it, amplitude sqrt(2 S(w) dw) (then one factor for all, so that 4 sqrt(m0) = Hs), phases
+    uniform in [0, 2 pi). Checked for a JONSWAP and a Pierson-Moskowitz (gamma = 1) sea."""
+    for gamma in (3.3, 1.0):
+        omega, amp, phase = ship_synth.sea_components(3.25, 9.7, np.random.default_rng(0), gamma=gamma)
+        wp = 2 * math.pi / 9.7
+        edges = np.linspace(0.5 * wp, 5.0 * wp, 401)
+        place = (omega - edges[:-1]) / np.diff(edges)
+        assert omega.shape == amp.shape == phase.shape == (400,)
+        assert np.all((place >= 0) & (place < 1)) and 0.2 < np.std(place) < 0.4  # uniform: 0.29
+        factor = amp**2 / (2 * ship_synth.jonswap(omega, 3.25, 9.7, gamma) * np.diff(edges))
+        np.testing.assert_allclose(factor, factor[0], rtol=1e-12)  # the one scale factor
+        assert factor[0] == pytest.approx(1.0, rel=0.05)  # DNV's A_gamma: a few per cent
+        assert np.all((phase >= 0) & (phase < 2 * math.pi)) and phase.min() < 0.1 and phase.max() > 2 * math.pi - 0.1
+        assert np.std(phase) == pytest.approx(2 * math.pi / math.sqrt(12), rel=0.1)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"length": 0.0}, {"length": math.inf}, {"roll_damping": math.nan}, {"speed": -1.0}, {"speed": math.inf},
+    {"wave_heading": math.radians(80.0)}, {"wave_heading": math.radians(181.0)},
+])
+def test_ship_particulars_are_checked(kwargs):
+    with pytest.raises(ValueError, match="ShipParticulars"):
+        ship_synth.ShipParticulars(**kwargs)
+
+
+def test_sea_and_record_arguments_are_checked():
+    rng = np.random.default_rng(0)
+    for hs, tp in ((0.0, 9.0), (-1.0, 9.0), (3.0, 0.0), (math.inf, 9.0), (3.0, math.nan)):
+        with pytest.raises(ValueError, match="both must be finite and > 0"):
+            ship_synth.sea_components(hs, tp, rng)
+    assert ship_synth.sea_components(3.0, 0.5, rng)[0].size == 400  # a short period is a period
+    for duration, rate in ((0.0, 100.0), (math.inf, 100.0), (10.0, 0.0), (10.0, math.inf), (-1.0, 100.0)):
+        with pytest.raises(ValueError, match="both must be finite and > 0"):
+            ship_synth.synthesise(1.0, 8.0, duration, rate=rate)
+
+
+def test_synthesise_defaults():
+    plain = ship_synth.synthesise(1.0, 8.0, 5.0)
+    explicit = ship_synth.synthesise(1.0, 8.0, 5.0, seed=0, rate=100.0, quantise=False, course=0.0, gamma=3.3)
+    np.testing.assert_array_equal(plain.heave, explicit.heave)
+    np.testing.assert_array_equal(plain.heading, np.zeros(501))
+    assert not np.allclose(plain.heave / 0.03125, np.round(plain.heave / 0.03125))  # not quantised
