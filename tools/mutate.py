@@ -53,7 +53,11 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "platform/slmc.py": ("tests/test_slmc.py",),
     "platform/platform_controller.py": ("tests/test_platform_controller.py",),
     "models/valve.py": ("tests/test_valve.py",),
-    "platform/ship_synth.py": ("tests/test_ship.py",),
+    # the synthesis tests of test_ship.py (the readers' and the fig. 8.3 pipeline's do not judge it)
+    "platform/ship_synth.py": (
+        "tests/test_ship.py", "-k",
+        "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
+    ),
     "twin.py": ("tests/test_twin.py",),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
