@@ -293,3 +293,45 @@ def test_twin_platform_uses_the_given_parameter_set():
     p = TwinPlatform(other)
     assert p.params is other and p.rig.params is other
     assert p.rig.nodes[0].controller.settings.phi == 260.0
+
+
+def test_receive_details():
+    import dataclasses
+
+    from msplab.models.parameters import preset
+
+    thesis = preset("thesis")
+    other = dataclasses.replace(thesis, cylinders=tuple(dataclasses.replace(c, phi=c.phi + 10.0) for c in thesis.cylinders))
+    t = Recorder()
+    p = FramePlatform(t, other, cylinders=(1, 2))
+    p.activate()
+    assert t.sent[0].signals["phi"] == 260.0  # the interface's own parameter set
+    t.script = [
+        [Frame("LockDown", None, {"active": 0}), position(3, 0), position(1, 0, watchdog_trip=1, estop=1), position(2, 0)],
+        [position(1, 1), position(1, 1), position(1, 1), position(2, 1)],
+    ]
+    m = p.read()
+    assert m.fresh.all() and m.status[0].watchdog_trip is True and m.status[0].estop is True  # others skipped, not stopping
+    m = p.read()
+    assert p.counters["duplicates"] == 2 and m.t == pytest.approx(0.01)
+
+
+def test_real_time_clock_resyncs_when_the_nodes_are_exactly_on_time(monkeypatch):
+    now = [100.0]
+    monkeypatch.setattr(iface.time, "perf_counter", lambda: now[0])
+    t = Recorder(realtime=True)
+    p = FramePlatform(t, cylinders=(1,))
+    t.script = [[position(1, 0)], [], [position(1, 1)], []]
+    m = p.read()
+    assert m.tick == 0 and m.fresh[0]  # the very first position is followed, tick 0 included
+    m = p.read()  # no time has passed, nothing new: the same sample, but not fresh
+    assert m.tick == 0 and not m.fresh[0]
+    now[0] += 0.015  # the clock says 1, and tick 1 arrives: on time, the clock restarts from it
+    assert p.read().tick == 1
+    now[0] += 0.007  # 22 ms after the start, 7 ms after the resync: still sample 1
+    assert p.read().tick == 1
+
+
+def test_twin_platform_passes_mode_and_buffer():
+    p = TwinPlatform("thesis", mode="reference", buffer=0.5)
+    assert p.mode == Mode.REFERENCE and p.buffer_samples == 50
