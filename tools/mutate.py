@@ -45,9 +45,7 @@ def _hardware(*rules: str) -> tuple[str, ...]:
 
 
 TARGETS: dict[str, tuple[str, ...]] = {
-    "hardware/firmware.py": _hardware(
-        "tests/test_firmware_rules.py", "tests/test_interface_rules.py", "tests/test_loop_rules.py"
-    ),
+    "hardware/firmware.py": _hardware("tests/test_firmware_rules.py"),
     "hardware/interface.py": _hardware("tests/test_interface_rules.py"),
     "hardware/loop.py": _hardware("tests/test_loop_rules.py"),
     "platform/slmc.py": ("tests/test_slmc.py",),
