@@ -82,6 +82,8 @@ def test_reference_commands_are_checked_naming_cylinder_and_row():
     np.testing.assert_array_equal(two.reference, [[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]])
     with pytest.raises(CommandError, match=r"shape \(2, 4\): expected \(P, 3\)"):
         check_command(Command(reference=np.full((2, 4), 0.6)), 3, Mode.REFERENCE, 1.2)
+    with pytest.raises(CommandError, match=r"shape \(1, 6\): expected \(P, 3\)"):  # a 2-D preview is not reshaped
+        check_command(Command(reference=np.full((1, 6), 0.6)), 3, Mode.REFERENCE, 1.2)
     with pytest.raises(CommandError, match=r"shape \(0, 3\)"):
         check_command(Command(reference=np.zeros((0, 3))), 3, Mode.REFERENCE, 1.2)
     with pytest.raises(CommandError, match=r"cylinder 2, 1 samples ahead, is -0.01 m: must be finite and in \[0, 1.2\] m"):
@@ -164,7 +166,8 @@ def test_reference_is_tagged_with_the_sample_it_is_for():
     p.read()
     p.read()  # tick 1
     p.write(Command(reference=[[0.5, 0.6, 0.7], [0.0, 0.0, 0.0]]))
-    assert [(f.node, f.signals["reference"], f.signals["tick"]) for f in t.sent] == [(1, 0.5, 51), (2, 0.6, 51), (3, 0.7, 51)]
+    assert [(f.name, f.node, f.signals["reference"], f.signals["tick"], f.signals["seq"]) for f in t.sent] == [
+        ("ReferenceCommand", 1, 0.5, 51, 0), ("ReferenceCommand", 2, 0.6, 51, 0), ("ReferenceCommand", 3, 0.7, 51, 0)]
     p._tick = 65530
     p.write(Command(reference=[0.5, 0.6, 0.7]))
     assert t.sent[-1].signals["tick"] == (65530 + 50) % 65536
@@ -206,12 +209,13 @@ def test_positions_status_and_counts_in_simulated_time():
     assert (s.node, s.armed, s.lockdown, s.timing_violation, s.watchdog_trip, s.estop, s.index_pulse) == (1, True, False, True, False, False, True)
     assert (s.mode, s.valve, s.rx_errors) == (1, 5.5, 7)
     assert m.flag("timing_violation").tolist() == [True, False] and m.flag("index_pulse").tolist() == [True, False]
-    assert p.counters["missing"] == 1
+    assert p.counters["missing"] == 1 and FramePlatform(Recorder()).present == ()
     m = p.read()
     assert m.strokes.tolist() == [0.51, 0.7] and m.fresh.all()
     assert (p.counters["duplicates"], p.counters["out_of_order"]) == (1, 1)
     m = p.read()  # two positions of node 1 in one read: the newer (tick 3) is not this sample's
     assert p.counters["skipped"] == 1 and m.tick == 2 and m.fresh.tolist() == [False, False]
+    assert p.counters["missing"] == 3  # counted over the reads
     assert m.strokes[0] == 0.54
 
 
@@ -313,7 +317,10 @@ def test_receive_details():
     m = p.read()
     assert m.fresh.all() and m.status[0].watchdog_trip is True and m.status[0].estop is True  # others skipped, not stopping
     m = p.read()
-    assert p.counters["duplicates"] == 2 and m.t == pytest.approx(0.01)
+    assert p.counters["duplicates"] == 2 and p.counters["out_of_order"] == 0 and m.t == pytest.approx(0.01)
+    t.script = [[position(1, 2), position(1, 3), position(1, 4), position(2, 2)]]
+    p.read()
+    assert p.counters["skipped"] == 2  # two positions of node 1 taken over by newer ones in one read
 
 
 def test_real_time_clock_resyncs_when_the_nodes_are_exactly_on_time(monkeypatch):
