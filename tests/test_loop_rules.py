@@ -246,3 +246,111 @@ def test_giving_up_is_prompt(monkeypatch):
     with pytest.raises(LinkError):
         run(Wrapped(nothing, realtime=True), bank(), REF)
     assert time.perf_counter() - start < 0.45  # polled every 0.2 ms, not every 0.5 s
+
+
+class FakeClock:
+    """A stand-in for the loop's ``time`` module: perf_counter and sleep on a virtual clock."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def perf_counter(self):
+        return self.now
+
+    def sleep(self, dt):
+        self.now += max(dt, 0.0)
+
+
+def test_real_time_schedule_on_a_virtual_clock(monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
+
+    def slow(k):  # two samples that take 25 ms of the 10 ms period
+        if k in (5, 15):
+            clock.now += 0.025
+        return np.full(3, 5.0)
+
+    log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(slow), REF[:25])
+    assert log.faults["overruns"] == 2
+    gaps = np.diff(log.wall)
+    # on schedule 10 ms apart; an overrun sample (25 ms) is followed at once and the schedule
+    # restarts from then: no burst of catch-up samples
+    assert np.allclose(np.delete(gaps, [5, 15]), 0.01) and np.allclose(gaps[[5, 15]], 0.025)
+
+
+def test_log_fields_counts_and_single_cylinder_inputs():
+    interface = TwinPlatform("thesis", cylinders=(1,), rig_cylinders=1)
+    ctrl = Scripted(lambda k: 5.0)
+    ctrl.calls = ["stale"]  # reset() clears what a controller carried in
+    ref = np.full(12, 0.6)
+    log = run(interface, ctrl, ref)
+    assert len(ctrl.calls) == 12 and type(ctrl.calls[0][1].item()) is float
+    assert log.cylinders == (1,) and log.r.shape == (12, 1) and log.r.dtype == float
+    assert log.t.dtype == float and log.wall.dtype == float and log.busy.dtype == float
+    for name in ("fresh", "glitch", "timing_violation", "watchdog_trip", "lockdown", "estop", "rejected"):
+        assert getattr(log, name).dtype == bool, name
+    h = interface.rig.history.arrays()
+    assert np.all(np.abs(log.y[:, 0] - h["x"][:12, 0]) <= 0.5 * 15 * math.pi / 128e3 + 1e-12)
+    assert run(TwinPlatform("thesis"), bank(), REF, duration=0.01).t.shape == (1,)  # one sample is a run
+
+
+def test_controller_without_preview_gets_one_row_and_float_y():
+    class Plain:
+        def reset(self):
+            self.seen = []
+
+        def step(self, t, y, r):
+            self.seen.append((y, np.array(r)))
+            return 5.0
+
+    c = Plain()
+    run(TwinPlatform("thesis", cylinders=(1,), rig_cylinders=1), c, np.full(5, 0.6))
+    y, r = c.seen[0]
+    assert type(y) is float and r.shape == (1,)
+
+
+def test_a_cylinder_never_heard_from_gets_no_command():
+    def never(k, m):
+        fresh, strokes = m.fresh.copy(), m.strokes.copy()
+        fresh[2], strokes[2] = False, np.nan
+        return dataclasses.replace(m, fresh=fresh, strokes=strokes)
+
+    log = run(Wrapped(never), Scripted(lambda k: np.full(3, 6.0)), REF[:10])
+    assert log.faults["no_measurement"] == 10 and np.all(log.u == 5.0)
+
+
+def test_reference_mode_checks_the_run_s_reference_first():
+    bad = REF.copy()
+    bad[30, 0] = 1.3  # beyond the 1.2 m stroke, but after the 20 samples run
+    log = run(TwinPlatform("thesis", mode="reference"), None, bad, duration=0.2)
+    assert len(log.t) == 20
+    interface = TwinPlatform("thesis", mode="reference")
+    with pytest.raises(Exception, match=r"cylinder 1, 30 samples ahead, is 1.3 m"):
+        run(interface, None, bad)
+    assert interface.rig.tick == -1  # nothing moved
+
+
+def test_an_interface_that_fails_to_activate_is_not_deactivated():
+    class Failing:
+        cylinders, realtime, mode = (1, 2, 3), False, TwinPlatform("thesis").mode
+        params = TwinPlatform("thesis").params
+        counters = {}
+        deactivated = False
+
+        def activate(self):
+            raise LinkError("no master")
+
+        def deactivate(self):
+            self.deactivated = True
+
+    f = Failing()
+    with pytest.raises(LinkError, match="no master"):
+        run(f, bank(), REF)
+    assert f.deactivated is False
+
+
+def test_progress_bar_only_when_asked(capsys):
+    run(TwinPlatform("thesis"), bank(), REF[:5])
+    assert capsys.readouterr().err == ""
+    run(TwinPlatform("thesis"), bank(), REF[:5], progress=True)
+    assert "sample" in capsys.readouterr().err
