@@ -15,9 +15,9 @@ its shared ``[tool.mutmut]`` settings and the module's ``only_mutate`` and test 
 Modules can be re-run (mutmut resumes) and their directories deleted at will.
 
 The percentage counts timeouts as killed (a mutant that hangs the tests is caught) and
-leaves out mutants that no test reaches (``no tests``), which are listed separately:
-the target is that they, like the survivors, are killed by a test or listed in
-``tests/EQUIVALENT_MUTANTS.md``.
+leaves out mutants that no test reaches (``no tests``) and those a stopped run did not get
+to (``not run``), which are listed separately: the target is that every mutant is judged
+and every survivor is killed by a test or listed in ``tests/EQUIVALENT_MUTANTS.md``.
 """
 
 from __future__ import annotations
@@ -146,13 +146,16 @@ def main(argv: list[str] | None = None) -> int:
         for module in modules:
             run(module, args.max_children)
     table = {module: summary(module) for module in modules}
-    print(f"{'module':34s} {'killed':>7s} {'survived':>8s} {'timeout':>7s} {'no tests':>8s} {'% killed':>8s}")
+    print(f"{'module':34s} {'killed':>7s} {'survived':>8s} {'timeout':>7s} {'no tests':>8s} {'not run':>7s} {'% killed':>8s}")
     for module, counts in table.items():
         if counts is None:
             print(f"{module:34s} {'(not run)':>7s}")
             continue
         pct = "-" if counts["percent_killed"] is None else f"{counts['percent_killed']:.1f}"
-        print(f"{module:34s} {counts['killed']:7d} {counts['survived']:8d} {counts['timeout']:7d} {counts['no_tests']:8d} {pct:>8s}")
+        print(
+            f"{module:34s} {counts['killed']:7d} {counts['survived']:8d} {counts['timeout']:7d} "
+            f"{counts['no_tests']:8d} {counts['not_checked']:7d} {pct:>8s}"
+        )
     OUT.mkdir(parents=True, exist_ok=True)
     previous = json.loads((OUT / "summary.json").read_text()) if (OUT / "summary.json").exists() else {}
     previous.update({m: c for m, c in table.items() if c is not None})
