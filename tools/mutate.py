@@ -125,6 +125,7 @@ def summary(module: str) -> dict | None:
     counts = {status: int(stats.get(status, 0)) for status in STATUSES}
     judged = counts["killed"] + counts["timeout"] + counts["survived"] + counts["suspicious"]
     counts["total"] = int(stats.get("total", sum(counts.values())))
+    counts["not_checked"] = counts["total"] - sum(counts[s] for s in STATUSES if s != "not_checked")
     counts["percent_killed"] = round(100.0 * (counts["killed"] + counts["timeout"]) / judged, 1) if judged else None
     survivors = subprocess.run([str(mutmut), "results"], cwd=where, check=True, capture_output=True, text=True).stdout
     counts["not_killed"] = [line.strip() for line in survivors.splitlines() if line.strip()]
