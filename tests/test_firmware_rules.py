@@ -136,10 +136,10 @@ def test_entering_lockdown_drops_the_held_command():
 
 def test_control_update_sets_offsets_and_a_mode_change_clears_commands():
     n = armed()
-    update = {"phi": 300.0, "c1": 500.0, "c2": 17.5, "V_hi": 0.6, "V_low": 0.7, "mode": int(Mode.VALVE)}
+    update = {"phi": 300.0, "c1": 500.0, "c2": 18.0, "V_hi": 0.6, "V_low": 0.7, "mode": int(Mode.VALVE)}  # c2 not the default 17.5
     n.handle(Frame("ControlUpdate", 2, update), 0)
     assert (n.V_hi, n.V_low) == (0.6, 0.7)
-    assert (n.controller.settings.phi, n.controller.settings.c1, n.controller.settings.c2) == (300.0, 500.0, 17.5)
+    assert (n.controller.settings.phi, n.controller.settings.c1, n.controller.settings.c2) == (300.0, 500.0, 18.0)
     assert (n.controller.settings.V_hi, n.controller.settings.V_low) == (0.6, 0.7)
     n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 0)
     assert n.decide(0) == dac_voltage(5.65)
@@ -367,3 +367,56 @@ def test_master_locks_down_on_pitch_alone_and_counts_each_lockdown():
     for strokes in (pitched, level, pitched):
         rig._lockdown_check(strokes)
     assert rig.lockdown and rig.counters["lockdowns"] == 2
+
+
+def test_more_node_details():
+    n = armed()
+    # an emergency stop holds even a jog closed, and the watchdog counts every trip
+    n.handle(Frame("EmergencyStop", None, {"source": 0}), 0)
+    n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 0)
+    assert n.decide(0) == 5.0
+    n.handle(cmd(NodeCommand.ARM, 2), 1)
+    for k in (1, 10):
+        n.handle(valve(6.0, k), k)
+        [n.decide(j) for j in range(k, k + 3)]
+    assert n.counters["watchdog_trips"] == 2
+    n.handle(cmd(NodeCommand.JOG_RETRACT, 3), 20)
+    assert n.last_command_tick == 20
+    # a SET_BUFFER in valve mode leaves the valve-mode timing rule in force
+    n.handle(cmd(NodeCommand.SET_BUFFER, 4, 5), 21)
+    n.report(22, 0, 0)
+    assert n.report(23, 0, 0).signals["timing_violation"] == 1
+    # the index mark: no pulse while both readings are on the same side of it
+    m = node()
+    m.encoder(0.55, 0)
+    assert [m.encoder(x, k) is not None and m.index_pulse for k, x in ((1, 0.5), (2, 0.65), (3, 0.7))] == [False, True, False]
+
+
+def test_buffer_limits_at_a_late_tick():
+    n = in_reference_mode(buffer=255)
+    n.handle(reference(0.6, 1000 + 255, 0), 1000)  # 255 samples ahead: the most the buffer takes
+    n.handle(reference(0.6, 1000 + 256, 1), 1000)  # one more: dropped
+    assert sorted(n._buffer) == [1255]
+    n2 = in_reference_mode()
+    n2.handle(reference(0.6, 0, 0), 30)
+    assert n2.last_command_tick == 30
+
+
+def test_rig_broadcast_master_status_silent_valves_and_glitches():
+    rig = TwinRig("thesis", silent=(3,), glitches=[EncoderGlitch(node=2, tick=1, counts=100)])
+    for n in rig.nodes:
+        rig.deliver(Frame("NodeCommand", n.node, {"command": 1, "argument": 0, "seq": 0}))
+    rig.counters["rx_errors"] = 7
+    first = rig.begin_tick()
+    assert [f.signals["rx_errors"] for f in first] == [7, 0]  # the master reports the PC link's errors
+    rig.deliver(Frame("ValveCommand", 9, {"valve_voltage": 6.0, "seq": 0}))
+    rig.deliver(Frame("ValveCommand", 3, {"valve_voltage": 6.0, "seq": 0}))
+    assert rig.counters["unroutable"] == 3  # with the ARM for silent node 3
+    rig.end_tick()
+    second = rig.begin_tick()
+    assert second[1].signals["position"] - first[1].signals["position"] == pytest.approx(100 * twin.ENCODER_STEP, abs=1e-6)
+    rig.deliver(Frame("EmergencyStop", None, {"source": 0}))  # bus-wide: every live node
+    assert rig.nodes[0].estop and rig.nodes[1].estop and not rig.nodes[2].estop
+    rig.end_tick()
+    h = rig.history.arrays()
+    assert h["t"].tolist() == pytest.approx([0.0, 0.01]) and h["valve"][:, 2].tolist() == [5.0, 5.0]
