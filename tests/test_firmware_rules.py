@@ -420,3 +420,23 @@ def test_rig_broadcast_master_status_silent_valves_and_glitches():
     rig.end_tick()
     h = rig.history.arrays()
     assert h["t"].tolist() == pytest.approx([0.0, 0.01]) and h["valve"][:, 2].tolist() == [5.0, 5.0]
+
+
+def test_rig_takes_the_given_parameter_set():
+    import dataclasses
+
+    from msplab.models.parameters import preset
+
+    thesis = preset("thesis")
+    other = dataclasses.replace(
+        thesis, cylinders=tuple(dataclasses.replace(c, phi=c.phi + 10.0, V_hi=c.V_hi + 0.01) for c in thesis.cylinders),
+        control=dataclasses.replace(thesis.control, phi=123.0, V_hi=0.61),
+        geometry=dataclasses.replace(thesis.geometry, L3=1.1 * thesis.geometry.L3),
+    )
+    rig = TwinRig(other)
+    assert rig.params is other and rig.plant.n == 3 and rig._attitude.geometry == other.geometry
+    assert [n.controller.settings.phi for n in rig.nodes] == [260.0, 330.0, 210.0]
+    assert [n.V_hi for n in rig.nodes] == [c.V_hi for c in other.cylinders]
+    single = TwinRig(other, cylinders=1)
+    assert single.plant.n == 1 and single.nodes[0].controller.settings.phi == 123.0 and single.nodes[0].V_hi == 0.61
+    assert TwinRig("thesis", silent=(2,)).present == (1, 3)  # either slave can be silent
