@@ -401,3 +401,39 @@ def test_synthesise_defaults():
     np.testing.assert_array_equal(plain.heave, explicit.heave)
     np.testing.assert_array_equal(plain.heading, np.zeros(501))
     assert not np.allclose(plain.heave / 0.03125, np.round(plain.heave / 0.03125))  # not quantised
+
+
+def test_synthesis_is_the_sum_of_its_components():
+    # heave/pitch/roll(t) = Re sum_i a_i exp(i phi_i) H(w_i) exp(i we_i t), written out at a few
+    # times (past the first 4096-sample block) for a ship other than the default, gamma = 1
+    ship = ship_synth.ShipParticulars(speed=3.0, wave_heading=math.radians(135.0))
+    motion = ship_synth.synthesise(2.0, 8.0, 60.0, seed=5, ship=ship, gamma=1.0, course=0.3)
+    omega, amp, phase = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(5), gamma=1.0)
+    we = ship_synth.encounter_frequency(omega, ship)
+    heave, pitch = ship_synth.heave_pitch_rao(omega, ship)
+    roll = ship_synth.roll_rao(omega, ship)
+    for k in (0, 1234, 4096, 5000):
+        t = k / 100.0
+        z = amp * np.exp(1j * (phase + we * t))
+        assert motion.heave[k] == pytest.approx(np.real(np.sum(z * heave)), abs=1e-9)
+        assert motion.pitch[k] == pytest.approx(np.real(np.sum(z * pitch)), abs=1e-9)
+        assert motion.roll[k] == pytest.approx(np.real(np.sum(z * roll)), abs=1e-9)
+    assert np.all(motion.heading == 0.3)
+    assert motion.source == "synthetic JONSWAP Hs=2 m Tp=8 s seed=5"
+    assert ship_synth.synthesise(2.0, 8.0, 0.5, quantise=True, rate=4.0).source.endswith(" quantised")
+    assert ship_synth.synthesise(2.0, 8.0, 0.5, rate=0.5).time.size == 1  # short records and slow rates are records
+
+
+def test_responses_lag_their_forcing():
+    # damped 1-DOF oscillators lag what drives them, by 0 to 180 degrees: heave's eta behind
+    # the wave (heave = eta F with F real, of the sign of sin(ke L / 2)), roll behind the slope
+    w = np.linspace(0.3, 1.5, 13)
+    ship = ship_synth.CORVETTE
+    k = w**2 / 9.81
+    ke = k * abs(math.cos(ship.wave_heading))
+    heave, _ = ship_synth.heave_pitch_rao(w)
+    lag_eta = -np.angle(heave * np.sign(np.sin(0.5 * ke * ship.length)))
+    slope = 1j * k * abs(math.sin(ship.wave_heading)) * np.exp(-k * ship.draught)
+    lag_roll = -np.angle(ship_synth.roll_rao(w) / slope)
+    assert np.all((lag_eta > 0) & (lag_eta < math.pi))
+    assert np.all((lag_roll > 0) & (lag_roll < math.pi))
