@@ -437,3 +437,12 @@ def test_responses_lag_their_forcing():
     lag_roll = -np.angle(ship_synth.roll_rao(w) / slope)
     assert np.all((lag_eta > 0) & (lag_eta < math.pi))
     assert np.all((lag_roll > 0) & (lag_roll < math.pi))
+
+
+def test_peak_enhancement_defaults_to_3_3():
+    # DNV-RP-C205's JONSWAP default, gamma = 3.3 (module docs)
+    w = np.linspace(0.3, 2.0, 50)
+    np.testing.assert_array_equal(ship_synth.jonswap(w, 2.0, 8.0), ship_synth.jonswap(w, 2.0, 8.0, 3.3))
+    a = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1))
+    b = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1), gamma=3.3)
+    np.testing.assert_array_equal(a[1], b[1])
