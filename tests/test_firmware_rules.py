@@ -440,3 +440,30 @@ def test_rig_takes_the_given_parameter_set():
     single = TwinRig(other, cylinders=1)
     assert single.plant.n == 1 and single.nodes[0].controller.settings.phi == 123.0 and single.nodes[0].V_hi == 0.61
     assert TwinRig("thesis", silent=(2,)).present == (1, 3)  # either slave can be silent
+
+
+def test_first_frames_and_counters_after_arming():
+    n = node()
+    first = n.report(0, 0, 0).signals
+    assert first["watchdog_trip"] == 0 and first["armed"] == 0  # nothing has tripped yet
+    n = in_reference_mode()
+    n.handle(reference(0.6, 0, 5), 1)
+    n.handle(cmd(NodeCommand.SET_BUFFER, 1, 5), 2)
+    n.handle(cmd(NodeCommand.ARM, 2), 2)  # arming clears the buffer, and the reference counter
+    n.handle(reference(0.6, 4, 0), 2)
+    assert sorted(n._buffer) == [4]
+    n.handle(reference(0.6, 3, 1), 3)  # due now: buffered, not late
+    n.handle(reference(0.6, 1, 2), 3)
+    n.handle(reference(0.6, 0, 3), 3)
+    assert sorted(n._buffer) == [3, 4] and n.counters["late"] == 2
+    v = armed()
+    for k in (4, 5, 6):  # the first broadcast after arming is not judged; two without PC updates
+        v.report(k, 0, 0)
+    assert v.counters["timing_violations"] == 2 and v.timing_violation is True
+    # the index mark exactly reached counts as crossed
+    m = node()
+    m.encoder(0.5, 0)
+    m.encoder(0.6, 1)
+    assert m.index_pulse is True
+    rig = TwinRig("thesis")
+    assert [nd.V_low for nd in rig.nodes] == [c.V_low for c in rig.params.cylinders]
