@@ -335,3 +335,142 @@ def test_gaps_are_errors():
     gappy = ship_io.ShipMotion(t, np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), np.zeros(t.size), "gappy")
     with pytest.raises(ship_io.ShipDataError, match=r"gappy: gap of 6\.000 s after sample 99"):
         ship_pipeline.to_rate(gappy)
+
+
+def test_response_operators_at_mid_spectrum_by_hand():
+    """Jensen, Mansour & Olsen (2004), the closed forms as the module docs transcribe them,
+    worked by hand for the corvette (L = 100 m, B = C_B B0 = 0.5 x 13 = 6.5 m, T = 4 m,
+    U = 10 kn = 5.1444 m/s, beta = 150 deg, Fn = U / sqrt(g L) = 0.164249) at three
+    frequencies around the rough sea's peak (Tp = 9.7 s: wp = 0.648 rad/s):
+
+    w [rad/s]          0.5        0.65       0.8
+    k = w^2/g          0.025484   0.043068   0.065240
+    ke = |k cos b|     0.022070   0.037298   0.056499
+    alpha              1.22708    1.29520    1.36332    1 - Fn sqrt(kL) cos b
+    A                  0.21337    0.34853    0.47280    2 sin(k B a^2/2) exp(-k T a^2)
+    f                  0.91030    0.85148    0.76776    sqrt((1-kT)^2 + (A^2/(k B a^3))^2)
+    kappa              0.91550    0.86140    0.79772    exp(-ke T)
+    F                  0.67425    0.37641    0.06751    kappa f 2/(ke L) sin(ke L/2)
+    G [1/m]            0.016248   0.018951   0.013795   kappa f 24/((ke L)^2 L) (sin x - x cos x)
+    |eta|              1.39536    2.02031    3.50641    ((1-2kTa^2)^2 + (A^2/(k B a^2))^2)^-1/2
+    |heave| [m/m]      0.94082    0.76046    0.23671    |eta| F
+    |pitch| [rad/m]    0.022672   0.038287   0.048372   |eta| G
+
+    Roll (the module's 1-DOF oscillator, Tr = 10 s, zeta = 0.1): we = w - k U cos b =
+    0.61354, 0.84188, 1.09066 rad/s; r = we Tr / 2 pi = 0.97648, 1.33989, 1.73583;
+    slope k |sin b| exp(-kT) = 0.011507, 0.018126, 0.025127 rad/m;
+    |roll| = slope / |1 - r^2 + 2 i zeta r| = 0.057320, 0.021598, 0.012300 rad/m.
+    Hand values to 5 digits: compared to 2e-4.
+    """
+    w = np.array([0.5, 0.65, 0.8])
+    heave, pitch = ship_synth.heave_pitch_rao(w)
+    roll = ship_synth.roll_rao(w)
+    np.testing.assert_allclose(np.abs(heave), [0.94082, 0.76046, 0.23671], rtol=2e-4)
+    np.testing.assert_allclose(np.abs(pitch), [0.022672, 0.038287, 0.048372], rtol=2e-4)
+    np.testing.assert_allclose(np.abs(roll), [0.057320, 0.021598, 0.012300], rtol=2e-4)
+    np.testing.assert_allclose(np.angle(pitch / heave), np.pi / 2, atol=1e-12)  # pitch leads heave (module docs)
+    np.testing.assert_allclose(ship_synth.encounter_frequency(w), [0.61354, 0.84188, 1.09066], rtol=1e-5)
+
+
+@pytest.mark.parametrize("hs, tp", [(3.25, 9.7), (5.0, 12.4)])
+def test_hs_measured_from_the_generated_series(hs, tp):
+    """A 10 cm craft follows the surface (heave RAO within 1e-3 of 1 over [0.5, 5] wp), so its
+    heave series is the sea: Hm0 = 4 std(series) must give Hs. The spread of 4 std over a
+    one-hour record is the finite-record scatter of the random phases: within 2 % for seeds
+    0-5 of both seas; 3 % allowed."""
+    tiny = ship_synth.ShipParticulars(length=0.1, beam=0.05, draught=0.001, speed=0.0, wave_heading=math.pi)
+    w = np.linspace(0.5, 5.0, 50) * 2 * math.pi / tp
+    assert np.abs(np.abs(ship_synth.heave_pitch_rao(w, tiny)[0]) - 1).max() < 1e-3
+    motion = ship_synth.synthesise(hs, tp, 3600.0, seed=4, ship=tiny, rate=4.0)
+    assert 4 * np.std(motion.heave) == pytest.approx(hs, rel=0.03)
+
+
+def test_sea_components_sample_the_spectrum_bin_by_bin():
+    """sea_components: one component per equal bin of [0.5, 5] wp at a uniform random place in
+    it, amplitude sqrt(2 S(w) dw) (then one factor for all, so that 4 sqrt(m0) = Hs), phases
+    uniform in [0, 2 pi). Checked for a JONSWAP and a Pierson-Moskowitz (gamma = 1) sea."""
+    for gamma in (3.3, 1.0):
+        omega, amp, phase = ship_synth.sea_components(3.25, 9.7, np.random.default_rng(0), gamma=gamma)
+        wp = 2 * math.pi / 9.7
+        edges = np.linspace(0.5 * wp, 5.0 * wp, 401)
+        place = (omega - edges[:-1]) / np.diff(edges)
+        assert omega.shape == amp.shape == phase.shape == (400,)
+        assert np.all((place >= 0) & (place < 1)) and 0.2 < np.std(place) < 0.4  # uniform: 0.29
+        factor = amp**2 / (2 * ship_synth.jonswap(omega, 3.25, 9.7, gamma) * np.diff(edges))
+        np.testing.assert_allclose(factor, factor[0], rtol=1e-12)  # the one scale factor
+        assert factor[0] == pytest.approx(1.0, rel=0.05)  # DNV's A_gamma: a few per cent
+        assert np.all((phase >= 0) & (phase < 2 * math.pi)) and phase.min() < 0.1 and phase.max() > 2 * math.pi - 0.1
+        assert np.std(phase) == pytest.approx(2 * math.pi / math.sqrt(12), rel=0.1)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"length": 0.0}, {"length": math.inf}, {"roll_damping": math.nan}, {"speed": -1.0}, {"speed": math.inf},
+    {"wave_heading": math.radians(80.0)}, {"wave_heading": math.radians(181.0)},
+])
+def test_ship_particulars_are_checked(kwargs):
+    with pytest.raises(ValueError, match="ShipParticulars"):
+        ship_synth.ShipParticulars(**kwargs)
+
+
+def test_sea_and_record_arguments_are_checked():
+    rng = np.random.default_rng(0)
+    for hs, tp in ((0.0, 9.0), (-1.0, 9.0), (3.0, 0.0), (math.inf, 9.0), (3.0, math.nan)):
+        with pytest.raises(ValueError, match="both must be finite and > 0"):
+            ship_synth.sea_components(hs, tp, rng)
+    assert ship_synth.sea_components(3.0, 0.5, rng)[0].size == 400  # a short period is a period
+    for duration, rate in ((0.0, 100.0), (math.inf, 100.0), (10.0, 0.0), (10.0, math.inf), (-1.0, 100.0)):
+        with pytest.raises(ValueError, match="both must be finite and > 0"):
+            ship_synth.synthesise(1.0, 8.0, duration, rate=rate)
+
+
+def test_synthesise_defaults():
+    plain = ship_synth.synthesise(1.0, 8.0, 5.0)
+    explicit = ship_synth.synthesise(1.0, 8.0, 5.0, seed=0, rate=100.0, quantise=False, course=0.0, gamma=3.3)
+    np.testing.assert_array_equal(plain.heave, explicit.heave)
+    np.testing.assert_array_equal(plain.heading, np.zeros(501))
+    assert not np.allclose(plain.heave / 0.03125, np.round(plain.heave / 0.03125))  # not quantised
+
+
+def test_synthesis_is_the_sum_of_its_components():
+    # heave/pitch/roll(t) = Re sum_i a_i exp(i phi_i) H(w_i) exp(i we_i t), written out at a few
+    # times (past the first 4096-sample block) for a ship other than the default, gamma = 1
+    ship = ship_synth.ShipParticulars(speed=3.0, wave_heading=math.radians(135.0))
+    motion = ship_synth.synthesise(2.0, 8.0, 60.0, seed=5, ship=ship, gamma=1.0, course=0.3)
+    omega, amp, phase = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(5), gamma=1.0)
+    we = ship_synth.encounter_frequency(omega, ship)
+    heave, pitch = ship_synth.heave_pitch_rao(omega, ship)
+    roll = ship_synth.roll_rao(omega, ship)
+    for k in (0, 1234, 4096, 5000):
+        t = k / 100.0
+        z = amp * np.exp(1j * (phase + we * t))
+        assert motion.heave[k] == pytest.approx(np.real(np.sum(z * heave)), abs=1e-9)
+        assert motion.pitch[k] == pytest.approx(np.real(np.sum(z * pitch)), abs=1e-9)
+        assert motion.roll[k] == pytest.approx(np.real(np.sum(z * roll)), abs=1e-9)
+    assert np.all(motion.heading == 0.3)
+    assert motion.source == "synthetic JONSWAP Hs=2 m Tp=8 s seed=5"
+    assert ship_synth.synthesise(2.0, 8.0, 0.5, quantise=True, rate=4.0).source.endswith(" quantised")
+    assert ship_synth.synthesise(2.0, 8.0, 0.5, rate=0.5).time.size == 1  # short records and slow rates are records
+
+
+def test_responses_lag_their_forcing():
+    # damped 1-DOF oscillators lag what drives them, by 0 to 180 degrees: heave's eta behind
+    # the wave (heave = eta F with F real, of the sign of sin(ke L / 2)), roll behind the slope
+    w = np.linspace(0.3, 1.5, 13)
+    ship = ship_synth.CORVETTE
+    k = w**2 / 9.81
+    ke = k * abs(math.cos(ship.wave_heading))
+    heave, _ = ship_synth.heave_pitch_rao(w)
+    lag_eta = -np.angle(heave * np.sign(np.sin(0.5 * ke * ship.length)))
+    slope = 1j * k * abs(math.sin(ship.wave_heading)) * np.exp(-k * ship.draught)
+    lag_roll = -np.angle(ship_synth.roll_rao(w) / slope)
+    assert np.all((lag_eta > 0) & (lag_eta < math.pi))
+    assert np.all((lag_roll > 0) & (lag_roll < math.pi))
+
+
+def test_peak_enhancement_defaults_to_3_3():
+    # DNV-RP-C205's JONSWAP default, gamma = 3.3 (module docs)
+    w = np.linspace(0.3, 2.0, 50)
+    np.testing.assert_array_equal(ship_synth.jonswap(w, 2.0, 8.0), ship_synth.jonswap(w, 2.0, 8.0, 3.3))
+    a = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1))
+    b = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1), gamma=3.3)
+    np.testing.assert_array_equal(a[1], b[1])

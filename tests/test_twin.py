@@ -89,19 +89,23 @@ def test_sticks_below_static_friction_and_slips_above(thesis, net, moves):
 
 
 def test_closed_valve_holds_apart_from_leakage(thesis):
+    """With the valve at 5 V only leakage moves the piston. Bound, independent of the valve
+    code: chamber A's energy balance (5.12) with its pressure not falling gives
+    p_A V_A' <= R T mdot_in,A, and mdot_in,A is at most the supply land's leak area (the
+    documented law by hand, tests/test_valve.py) passing choked flow psi_max = 0.4842 from
+    P_s; so x' <= R T mdot / (p_A,min A_A). Over 10 s that is 4.8 cm; the twin creeps 2 mm
+    (static friction holds it for 7 s, then it slides slowly): the bound is a bound, 24x wide."""
+    from test_valve import _hand_area
+
     tw = twin.single(thesis)
     r = tw.simulate(np.full(1000, 5.0), 0.6)
     a = thesis.actuator
-    # Bound from the leak paths: all four land areas at 5 V passing choked supply air at
-    # the lowest chamber density seen, spread over the smaller piston area, for 10 s.
-    out = valve(a)(u_valve=5.0, p_A=3e5, p_B=3e5, p_supply=7e5)
-    area = sum(float(out[k]) for k in ("area_SA", "area_AE", "area_SB", "area_BE"))
-    mdot = area * 0.4842 * a.P_supply * np.sqrt(2 / (a.R * a.T))
-    rho = min(r.p_A.min(), r.p_B.min()) / (a.R * a.T)
-    bound = mdot / rho / a.area_B * 10.0
+    assert np.all(np.diff(r.p_A[:, 0]) >= -1.0)  # the bound's premise: p_A does not fall (1 Pa)
+    mdot = _hand_area(a, 5.0) * 0.4842 * a.P_supply * np.sqrt(2 / (a.R * a.T))
+    bound = a.R * a.T * mdot / (r.p_A[:, 0].min() * a.area_A) * 10.0
     drift = np.abs(r.x[:, 0] - 0.6).max()
-    assert drift < bound
-    assert drift < 0.02  # and the leak is small: under 2 cm in 10 s
+    assert drift < bound < 0.05
+    assert drift < 0.0025  # the leak is small: 2 mm in 10 s at this commit
 
 
 def test_pressures_stay_within_atmosphere_and_supply(thesis):
@@ -199,3 +203,38 @@ def test_lost_frames_repeat_the_last_reading(thesis):
     assert not repeats(seed=4).any()
     with pytest.raises(ValueError, match="frame_loss = 1.0"):
         twin.single(thesis, frame_loss=1.0)
+
+# --- calibration kept apart from prediction ------------------------------------------------
+# The default valve (overlap, null offset, rounded edge, C_v) was fitted so that the thesis's
+# own two tests give K_v = 0.647 m/(V s) and offsets 0.590 / 0.780 V (msplab.models.valve).
+# Those four figures are calibration targets: pinned here as regressions, to the precision
+# of the measurement (a few standard errors of the fitted slope; the ramp's 1 mV per sample).
+# Predictions are figures the calibration did not use.
+
+
+def _step_slope(params, u):
+    e = experiments.step(u, 5.0, 0.59, 0.78)
+    r = twin.single(params).simulate(e.u_valve, e.x0)
+    return openloop._steady_slope(r.t, r.y[:, 0], 1.2)[:2]
+
+
+def test_calibration_regression_kv_and_offsets(thesis):
+    # calibrated values of this commit (valve.py docstring: 0.647 / 0.631 m/(V s), 0.590 / 0.780 V)
+    for u, kv in ((0.5, 0.64690), (-0.5, 0.63080)):
+        slope, std = _step_slope(thesis, u)
+        assert slope / u == pytest.approx(kv, abs=3 * std / abs(u) + 5e-6)  # + rounding of the pinned value
+    up, _ = run_ramp(thesis, "up")
+    down, _ = run_ramp(thesis, "down")
+    assert up == pytest.approx(0.590, abs=1.5e-3) and down == pytest.approx(0.780, abs=1.5e-3)
+
+
+def test_prediction_velocity_at_other_openings_and_retraction_slower(thesis):
+    """Not calibrated: (5.25)'s linear K_v u beyond the 0.1 V rounded edge (u = 1 and 2 V),
+    less than K_v u inside it (u = 0.25 V: part of the travel is still on the rounded edge),
+    and retraction slower than extension at every opening (gravity is carried by chamber A)."""
+    kv = _step_slope(thesis, 0.5)[0] / 0.5
+    for u in (1.0, 2.0):
+        assert _step_slope(thesis, u)[0] / u == pytest.approx(kv, rel=0.05)
+    assert 0.8 * kv < _step_slope(thesis, 0.25)[0] / 0.25 < kv
+    for u in (0.5, 1.0):
+        assert -_step_slope(thesis, -u)[0] < _step_slope(thesis, u)[0]
