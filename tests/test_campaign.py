@@ -136,8 +136,9 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, spec_file, cl
     _, _, table = reference
     out = tmp_path / "killed.parquet"
     parts = results.parts_dir(out)
+    # one worker: on an idle machine two finished all 20 cases before the kill landed
     proc = subprocess.Popen(
-        [sys.executable, "-m", "msplab.cli", "campaign", "run", str(spec_file), "--workers", "2", "--out", str(out)],
+        [sys.executable, "-m", "msplab.cli", "campaign", "run", str(spec_file), "--workers", "1", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     try:

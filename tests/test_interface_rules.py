@@ -165,11 +165,14 @@ def test_reference_is_tagged_with_the_sample_it_is_for():
     p = FramePlatform(t, mode="reference", buffer=0.5)
     p.read()
     p.read()  # tick 1
+    # with the buffer every row is the stream's next sample: the first for tick 1 + 50, the next for 52
     p.write(Command(reference=[[0.5, 0.6, 0.7], [0.0, 0.0, 0.0]]))
     assert [(f.name, f.node, f.signals["reference"], f.signals["tick"], f.signals["seq"]) for f in t.sent] == [
-        ("ReferenceCommand", 1, 0.5, 51, 0), ("ReferenceCommand", 2, 0.6, 51, 0), ("ReferenceCommand", 3, 0.7, 51, 0)]
-    p._tick = 65530
-    p.write(Command(reference=[0.5, 0.6, 0.7]))
+        ("ReferenceCommand", 1, 0.5, 51, 0), ("ReferenceCommand", 2, 0.6, 51, 0), ("ReferenceCommand", 3, 0.7, 51, 0),
+        ("ReferenceCommand", 1, 0.0, 52, 1), ("ReferenceCommand", 2, 0.0, 52, 1), ("ReferenceCommand", 3, 0.0, 52, 1)]
+    wrap = FramePlatform(t, mode="reference", buffer=0.5)
+    wrap._tick = 65530
+    wrap.write(Command(reference=[0.5, 0.6, 0.7]))
     assert t.sent[-1].signals["tick"] == (65530 + 50) % 65536
 
 
