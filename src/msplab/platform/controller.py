@@ -134,13 +134,15 @@ def make_controller(name: str, params: Parameters | str | None = None, **options
     Parameters
     ----------
     name : str
-        A name from :func:`controller_names` (``"slmc"``; ``"mpc"`` once that exists).
+        A name from :func:`controller_names`: ``"slmc"``, ``"slmc-lag"`` (phi per cylinder for
+        equal lags), ``"mpc"`` (:mod:`msplab.mpc.linear_mpc`).
     params : Parameters, str or None
         A parameter set, a preset name, or None for the ``"thesis"`` preset.
     **options
-        Passed to the controller's builder; for the SLMC see
-        :meth:`msplab.platform.slmc.SLMC.from_params` (e.g. ``cylinder=0`` for Table 7.1's
-        cylinder 1, ``friction_function=False``, ``saturation="modified"``).
+        Passed to the controller's builder: ``cylinder=0`` for Table 7.1's cylinder 1, and the
+        fields of :class:`msplab.platform.slmc.SLMCSettings` (``friction_function=False``,
+        ``saturation="modified"``) or :class:`msplab.mpc.linear_mpc.MPCSettings`
+        (``horizon=30``, ``deadline=0.005``).
 
     Returns
     -------
