@@ -303,6 +303,10 @@ class LinearMPC:
         self.control = control
         self.stroke = stroke
         self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke, scale=scale)
+        P = self.problem
+        # the solver's constant inputs, converted once (x0, lbx, ubx, lbg, ubg, lam_g0; lam_x0 = x0)
+        self._solver_args = (ca.DM.zeros(P.lbx.size), ca.DM(P.lbx), ca.DM(P.ubx), ca.DM(P.lbg), ca.DM(P.ubg),
+                             ca.DM.zeros(P.lbg.size))
         self.observer = EKF(linear_observer_model(model, settings.tuning, scale=scale))
         self.fallback = fallback
         self.preview = settings.horizon + 1
@@ -380,11 +384,12 @@ class LinearMPC:
         """
         N = self.settings.horizon
         P = self.problem
-        p = np.concatenate([z, r[1 : N + 1], [u_prev]])
+        x0, lbx, ubx, lbg, ubg, lam_g0 = self._solver_args
+        p = ca.DM(np.concatenate([z, r[1 : N + 1], [u_prev]]))
         start = time.perf_counter()
-        sol = P.solver(p=p, lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
+        out = P.solver.call([x0, p, lbx, ubx, lbg, ubg, x0, lam_g0])  # positional: no dicts built
         seconds = time.perf_counter() - start
-        U = np.asarray(sol["x"], float).reshape(-1)
+        U = out[0].full().reshape(-1)
         success = bool(P.solver.stats()["success"]) and bool(np.all(np.isfinite(U)))
         return U, success, seconds
 
