@@ -65,7 +65,7 @@ from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
 from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
-from msplab.platform.controller import ControllerError, check_options, cylinder_control
+from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 from msplab.platform.slmc import SLMC
 
 SOLVERS = ("daqp", "qrqp", "qpoases", "proxqp", "highs")
@@ -357,11 +357,6 @@ class LinearMPC:
         self.u = 0.0
         self.held = False
 
-    def _finite(self, value: float, what: str, t: float) -> float:
-        if not math.isfinite(value):
-            raise ControllerError(f"MPC.step at t = {t!r} s: {what} = {value!r} m is not finite")
-        return value
-
     def _preview(self, r: Any, t: float) -> np.ndarray:
         arr = np.asarray(r, float).reshape(-1)
         if arr.size < self.preview:
@@ -400,7 +395,7 @@ class LinearMPC:
         ----------
         t : float
             Sample time, s (error messages only).
-        y : float
+        y : float or array of one value
             Measured position, m.
         r : array_like, shape (>= horizon + 1,)
             Reference preview, m (r[0] now).
@@ -416,7 +411,7 @@ class LinearMPC:
             For a non-finite measurement or reference, or a preview that is too short
             (the controller's state is left as it was).
         """
-        y = self._finite(float(np.asarray(y, float).reshape(-1)[0]), "measured position y", t)
+        y = finite_scalar(y, "measured position y", t, "MPC")
         ref = self._preview(r, t)
         s = self.settings
         fallback_valve = VALVE_CLOSED

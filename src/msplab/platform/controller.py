@@ -26,8 +26,11 @@ called as ``builder(params, **options)`` with ``params`` a
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import fields
 from typing import Any, Callable, Mapping, Protocol, runtime_checkable
+
+import numpy as np
 
 from msplab.models.parameters import ControlParameters, Parameters, resolve
 
@@ -99,6 +102,25 @@ def _builder(name: str) -> Callable[..., Controller]:
     for part in attribute.split("."):
         obj = getattr(obj, part)
     return obj
+
+
+def finite_scalar(value: Any, what: str, t: float, who: str) -> float:
+    """One finite float from a float, 0-d or one-element array (a controller's input, m).
+
+    Raises
+    ------
+    ControllerError
+        Naming ``who``'s step, the sample time ``t`` and ``what``, for any other shape or a
+        non-finite value.
+    """
+    if type(value) is not float:
+        arr = np.asarray(value, dtype=float)
+        if arr.size != 1:
+            raise ControllerError(f"{who}.step at t = {t!r} s: {what} has shape {arr.shape}, expected one value")
+        value = float(arr.reshape(-1)[0])
+    if not math.isfinite(value):
+        raise ControllerError(f"{who}.step at t = {t!r} s: {what} = {value!r} m is not finite")
+    return value
 
 
 def cylinder_control(params: Parameters, cylinder: int | None, who: str) -> ControlParameters:

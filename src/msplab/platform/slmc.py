@@ -63,7 +63,7 @@ from msplab.models.parameters import (
     require_positive,
     resolve,
 )
-from msplab.platform.controller import ControllerError, check_options, cylinder_control
+from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 
 
 DISCRETISATIONS = ("bilinear", "zoh", "foh", "backward_diff", "euler")
@@ -151,18 +151,6 @@ def derivative_filter(cutoff: float, dt: float, method: str = "bilinear") -> tup
     return b0 / den[0], b1 / den[0], float(den[1] / den[0])
 
 
-def _scalar(value: Any, what: str, t: float) -> float:
-    """One finite float from a float, 0-d or one-element array; errors name ``what`` and ``t``."""
-    if type(value) is not float:
-        arr = np.asarray(value, dtype=float)
-        if arr.size != 1:
-            raise ControllerError(f"SLMC.step at t = {t!r} s: {what} has shape {arr.shape}, expected one value")
-        value = float(arr.reshape(-1)[0])
-    if not math.isfinite(value):
-        raise ControllerError(f"SLMC.step at t = {t!r} s: {what} = {value!r} m is not finite")
-    return value
-
-
 def sample_inputs(t: float, y: Any, r: Any) -> tuple[float, float]:
     """The checked ``(y, r[0])`` (m) of one SLMC sample (:meth:`SLMC.step` for the arguments).
 
@@ -171,8 +159,8 @@ def sample_inputs(t: float, y: Any, r: Any) -> tuple[float, float]:
     ControllerError
         If ``y`` or ``r[0]`` is not one finite value (the message names which, and ``t``).
     """
-    y = _scalar(y, "measured position y", t)
-    return y, _scalar(r if isinstance(r, (float, int)) else r[0], "reference r[0]", t)
+    y = finite_scalar(y, "measured position y", t, "SLMC")
+    return y, finite_scalar(r if isinstance(r, (float, int)) else r[0], "reference r[0]", t, "SLMC")
 
 
 class SLMC:
