@@ -12,6 +12,7 @@ length is the ``heavy`` case; the default suite runs shorter windows of the same
 
 import json
 
+import numpy as np
 import pytest
 
 from msplab.cli import main
@@ -27,15 +28,15 @@ def _rms(summary, axis):
     return m[f"rms_{unit}"], m[f"rms_aligned_{unit}"]
 
 
-def _check_against_slmc(name, plant, duration, axes, backend="twin"):
-    """MPC raw RMS <= SLMC aligned RMS and < 0.1 SLMC raw RMS on ``axes``."""
+def _check_against_slmc(name, plant, duration, axes, backend="twin", tenth=True):
+    """MPC raw RMS <= SLMC aligned RMS and (``tenth``) < 0.1 SLMC raw RMS on ``axes``."""
     slmc = run_scenario(name, "slmc", "thesis", duration, plant_params=plant, backend=backend).summary
     mpc = run_scenario(name, "mpc", "thesis", duration, plant_params=plant, backend=backend).summary
     for axis in axes:
         raw_mpc, _ = _rms(mpc, axis)
         raw_slmc, aligned_slmc = _rms(slmc, axis)
         assert raw_mpc <= aligned_slmc, (name, plant, axis, raw_mpc, aligned_slmc)
-        assert raw_mpc < 0.1 * raw_slmc, (name, plant, axis, raw_mpc, raw_slmc)
+        assert not tenth or raw_mpc < 0.1 * raw_slmc, (name, plant, axis, raw_mpc, raw_slmc)
     return slmc, mpc
 
 
@@ -58,6 +59,44 @@ def test_mpc_on_the_platform_ship_run_beats_the_thesis_figures():
     assert lag["axes"]["pitch"]["rms_aligned_deg"] < slmc["axes"]["pitch"]["rms_aligned_deg"]
     assert lag["axes"]["roll"]["rms_aligned_deg"] < slmc["axes"]["roll"]["rms_aligned_deg"]
     assert mpc["lockdowns"] == 0 and sum(mpc["fallbacks"].values()) < 0.01 * 3 * 3000
+
+
+def _step_rms_bound(reference, v_max, dt):
+    """Least raw RMS error (m) of any trajectory whose speed stays under ``v_max`` (m/s) on a
+    piecewise-constant ``reference`` (m, sampled at ``dt`` s): each step of height A is best
+    crossed at full speed centred on it, the error running linearly from -A/2 to A/2 over
+    A / v_max, which costs A^3 / (12 v_max) of the integral of e^2."""
+    heights = np.abs(np.diff(reference))
+    return float(np.sqrt(np.sum(heights**3) / (12.0 * v_max) / (len(reference) * dt)))
+
+
+def test_mpc_on_the_steps_meets_the_slmc_aligned():
+    # fig. 6.5's 0.1 m and 0.3 m steps, whole: the preview lets the MPC start before each step
+    slmc = run_scenario("step", "slmc", "thesis", backend="twin")
+    mpc = run_scenario("step", "mpc", "thesis", backend="twin")
+    raw_mpc, _ = _rms(mpc.summary, "x")
+    raw_slmc, aligned_slmc = _rms(slmc.summary, "x")
+    assert raw_mpc <= aligned_slmc, (raw_mpc, aligned_slmc)
+    # "under a tenth of the SLMC's raw RMS" cannot hold on steps: with the top speed either
+    # controller reached on the twin (encoder differences), no trajectory comes under this
+    # bound, and it is above a tenth
+    dt = mpc.loop.t[1] - mpc.loop.t[0]
+    v_max = max(np.max(np.abs(np.diff(run.loop.y[:, 0]))) / dt for run in (slmc, mpc))  # encoder, m/s
+    bound_mm = 1e3 * _step_rms_bound(mpc.loop.r[:, 0], v_max, dt)
+    assert 0.1 * raw_slmc < bound_mm < raw_mpc, (raw_slmc, bound_mm, raw_mpc)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "on the mismatched plant the MPC overshoots each step by 30-57 mm (raw 22.5 mm against the SLMC's aligned "
+    "18.8 mm); designed on the plant's own linear section (mass, beta, supply, K_v x0.88) it reaches 18.6 mm, "
+    "so the linear design model's error, not the tuning, is what is missing"))
+def test_mpc_on_the_steps_mismatched():
+    _check_against_slmc("step", "mismatched", None, ["x"], tenth=False)
+
+
+@pytest.mark.heavy
+def test_mpc_on_the_platform_steps():
+    _check_against_slmc("platform-steps", None, None, ["heave", "pitch", "roll"], tenth=False)
 
 
 def test_compare_cli_over_can(capsys):

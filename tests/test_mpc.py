@@ -209,3 +209,23 @@ def test_stroke_margin_binds_and_holds_on_the_stroke_limit_scenario():
     assert held.summary["margin_violation_mm"] <= 3 * twin.ENCODER_STEP * 1e3
     assert free.summary["margin_violation_mm"] > 8.0
     assert held.summary["fallbacks"] == {}
+
+
+def test_inplace_function_equals_an_ordinary_call():
+    # Function.buffer evaluates the same compiled code: equal bitwise, sparse outputs densified
+    from msplab.mpc.inplace import InPlaceFunction
+    from msplab.mpc.observer import linear_observer_model
+    from msplab.models.linear import linear_model, stiffness_scale
+    from msplab.models.parameters import preset
+
+    params = preset("thesis")
+    model = linear_observer_model(linear_model(params.linear), scale=lambda x: stiffness_scale(params.actuator, x))
+    assert not model.fF.sparsity_out(1).is_dense()
+    f = InPlaceFunction(model.fF)
+    z = np.array([0.2, 0.3, -1.5, 0.04])
+    f.inputs[0][:, 0] = z
+    f.inputs[1][0, 0] = 0.7
+    z_next, F = f()
+    ref_next, ref_F = model.fF(z, 0.7)
+    assert np.array_equal(z_next, ref_next.full()) and np.array_equal(F, ref_F.full())
+    assert F.shape == (4, 4) and f.return_code == 0

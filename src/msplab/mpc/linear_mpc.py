@@ -17,7 +17,11 @@ held over the last sample, the controller solves the QP over the controls
     margin holds whenever it can; a state already past it (overshoot, a reference that
     runs into it) leaves the QP feasible and is pulled back as hard as the input allows.
 
-``rdot_j`` is the preview's central difference. The QP is built once as CasADi
+``rdot_j`` is the preview's central difference, limited to the velocities the valve can
+give, ``-K_v (5 - V_low) .. K_v (5 - V_hi)`` (the model's steady velocity at full opening):
+across a reference step the difference is a velocity no actuator reaches (0.1 m over two
+samples is 5 m/s), and chasing it made the MPC overshoot every step (``step``: raw RMS
+18.3 mm unlimited, 17.0 mm limited; the SLMC's delay-aligned 17.9 mm). The QP is built once as CasADi
 expressions in ``U`` and the parameter vector ``(z, r_1..r_N, u_prev)`` and handed to
 ``casadi.qpsol`` (plugin :attr:`MPCSettings.solver`). The default is ``daqp``, the fastest
 of the plugins this CasADi ships on this QP and one whose generated C compiles (against
@@ -64,6 +68,7 @@ from msplab.models.friction_function import valve_expr
 from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
+from msplab.mpc.inplace import InPlaceFunction
 from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
 from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 from msplab.platform.slmc import SLMC
@@ -221,6 +226,9 @@ def build_problem(
     else:
         x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
         Phi, Gamma = (ca.substitute(m, x, z0[0]) for m in (Phi_x, Gamma_x))
+    # a step's finite difference asks for a velocity the valve cannot give: the reference
+    # velocity is limited to the model's steady velocity at full opening each way
+    v_lo, v_hi = -model.Kv * (5.0 - V_low), model.Kv * (5.0 - V_hi)
     z = z0
     cost = 0
     rate_rows, stroke_rows = [], []
@@ -235,7 +243,8 @@ def build_problem(
         cost += settings.q_position * (z[0] - ref[k]) ** 2
         if settings.q_velocity:
             ahead, span = (ref[k + 1], 2 * dt) if k < N else (ref[k], dt)
-            cost += settings.q_velocity * (z[1] - (ahead - ref[k - 1]) / span) ** 2
+            v_ref = ca.fmin(ca.fmax((ahead - ref[k - 1]) / span, v_lo), v_hi)
+            cost += settings.q_velocity * (z[1] - v_ref) ** 2
         stroke_rows.append(z[0])
     cost += settings.slack_linear * eps + settings.slack_quadratic * eps**2
     rows, lbg, ubg = [], [], []
@@ -304,9 +313,12 @@ class LinearMPC:
         self.stroke = stroke
         self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke, scale=scale)
         P = self.problem
-        # the solver's constant inputs, converted once (x0, lbx, ubx, lbg, ubg, lam_g0; lam_x0 = x0)
-        self._solver_args = (ca.DM.zeros(P.lbx.size), ca.DM(P.lbx), ca.DM(P.ubx), ca.DM(P.lbg), ca.DM(P.ubg),
-                             ca.DM.zeros(P.lbg.size))
+        # the QP evaluated in place; constant inputs (x0 = lam_x0 = lam_g0 = 0, bounds) set once
+        self._qp = InPlaceFunction(P.solver)
+        names = P.solver.name_in()
+        for name, value in (("lbx", P.lbx), ("ubx", P.ubx), ("lbg", P.lbg), ("ubg", P.ubg)):
+            self._qp.inputs[names.index(name)][:, 0] = value
+        self._qp_p = self._qp.inputs[names.index("p")]
         self.observer = EKF(linear_observer_model(model, settings.tuning, scale=scale))
         self.fallback = fallback
         self.preview = settings.horizon + 1
@@ -378,14 +390,14 @@ class LinearMPC:
             The controls and, last, the stroke-margin slack (m).
         """
         N = self.settings.horizon
-        P = self.problem
-        x0, lbx, ubx, lbg, ubg, lam_g0 = self._solver_args
-        p = ca.DM(np.concatenate([z, r[1 : N + 1], [u_prev]]))
+        p = self._qp_p
+        p[:4, 0] = z
+        p[4 : 4 + N, 0] = r[1 : N + 1]
+        p[4 + N, 0] = u_prev
         start = time.perf_counter()
-        out = P.solver.call([x0, p, lbx, ubx, lbg, ubg, x0, lam_g0])  # positional: no dicts built
+        U = self._qp()[0][:, 0].copy()
         seconds = time.perf_counter() - start
-        U = out[0].full().reshape(-1)
-        success = bool(P.solver.stats()["success"]) and bool(np.all(np.isfinite(U)))
+        success = bool(self._qp.stats()["success"]) and bool(np.all(np.isfinite(U)))
         return U, success, seconds
 
     def step(self, t: float, y: Any, r: Any) -> float:

@@ -46,6 +46,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from msplab.models.linear import LinearModel
 from msplab.models.parameters import SAMPLE_TIME
+from msplab.mpc.inplace import InPlaceFunction
 from msplab.twin import ENCODER_STEP
 
 QUANTISATION_VARIANCE = ENCODER_STEP**2 / 12.0
@@ -196,16 +197,20 @@ def linear_observer_model(
 
 
 class _CasadiEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`."""
+    """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`
+    (``fF`` evaluated in place, :class:`~msplab.mpc.inplace.InPlaceFunction`)."""
 
     def __init__(self, model: ObserverModel) -> None:
         super().__init__(dim_x=model.n, dim_z=1)
-        self._model = model
+        self._fF = InPlaceFunction(model.fF)
 
     def predict_x(self, u=0.0) -> None:
-        x_next, F = self._model.fF(self.x[:, 0], u)
-        self.F = F.full()
-        self.x = x_next.full()
+        z, u_in = self._fF.inputs
+        z[:, 0] = self.x[:, 0]
+        u_in[0, 0] = u
+        x_next, F = self._fF()
+        self.F = F.copy()
+        self.x = x_next.copy()
 
 
 class EKF:
@@ -232,7 +237,7 @@ class EKF:
         if P0 is None:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
-        self._hx_cached = np.zeros((1, 1))
+        self._hH = InPlaceFunction(model.hH)
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
         self._filter.R = np.array([[model.R]])
@@ -248,13 +253,12 @@ class EKF:
 
     def _Hj(self, x: np.ndarray) -> np.ndarray:
         """filterpy's HJacobian: evaluates h and H in one call, keeps h for :meth:`_hx`."""
-        y, H = self.model.hH(x[:, 0])
-        self._hx_cached = y.full()
-        return H.full()
+        self._hH.inputs[0][:, 0] = x[:, 0]
+        return self._hH()[1].copy()
 
     def _hx(self, x: np.ndarray) -> np.ndarray:
         """filterpy's Hx, called right after :meth:`_Hj` at the same state."""
-        return self._hx_cached
+        return self._hH.outputs[0].copy()
 
     @property
     def z(self) -> np.ndarray:
