@@ -88,7 +88,8 @@ def test_mpc_on_the_steps_meets_the_slmc_aligned():
 
 @pytest.mark.xfail(strict=True, reason=(
     "on the mismatched plant the MPC overshoots each step by 30-57 mm (raw 22.5 mm against the SLMC's aligned "
-    "18.8 mm); designed on the plant's own linear section (mass, beta, supply, K_v x0.88) it reaches 18.6 mm, "
+    "18.8 mm): the EKF, on the thesis model, underestimates the approach velocity by about 0.2 m/s (14 %), so it brakes late; "
+    "designed on the plant's own linear section (mass, beta, supply, K_v x0.88) it reaches 18.6 mm, "
     "so the linear design model's error, not the tuning, is what is missing"))
 def test_mpc_on_the_steps_mismatched():
     _check_against_slmc("step", "mismatched", None, ["x"], tenth=False)
