@@ -112,9 +112,6 @@ def test_step_log_kv_within_5_percent(name):
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the thesis's 3rd-order linear model holds 78-79 % of the held-out third on the 45 kg Stribeck rig "
-    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"))
 def test_auto_on_heavy_step_log_linear_validates(thesis):
     result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke)
     assert result.stages[-1].fit_percent_validation >= 80.0

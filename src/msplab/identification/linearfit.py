@@ -19,6 +19,13 @@ and sets the effective total volume V_T = 4 kappa P_s A^2 / (M w_n^2) that repro
 fitted w_n through (5.20)-(5.21), so that ``linear_model(params.linear)`` gives back the fitted
 w_n and zeta.
 
+Validation. The held-out tail is simulated from the state at the split that the fitting data
+give: the last encoder reading and its velocity and acceleration by a Savitzky-Golay fit over
+the last 0.2 s before the split (the filter's end window, which sees no held-out sample). The
+output-error trajectory's own end state is not used: it carries the position drift the
+model accumulated over the whole fitting window (reported as ``drift_at_split_m``), which
+would be charged to the held-out part a second time.
+
 This beta is the linear model's damping, which lumps the valve's flow-pressure damping with
 the piston's viscous friction; it is not the nonlinear model's beta, and w_n is the fit's
 stiffness, not (5.21) at the supply pressure (the chambers sit near half supply).
@@ -111,7 +118,8 @@ def fit_linear(
     params : Parameters
         Prior: start values (``params.linear``) and the mass M for beta.
     validation_fraction : float
-        Tail of the log kept out of the fit and simulated from the fitted state at the split.
+        Tail of the log kept out of the fit and simulated from the state at the split (see the
+        module docstring).
     max_iter : int
         IPOPT iteration limit.
     stroke : float or None
@@ -164,8 +172,10 @@ def fit_linear(
     x_fit = sol.z[0]
     fit = fit_percent(y[:n_fit], x_fit)
     validation = None
+    drift = float(x_fit[-1] - y[n_fit - 1])
     if n_fit < N - 1:
-        z_val = simulate_steps(step, sol.z[:, -1], u[None, n_fit - 1 : N - 1], sol.theta)
+        z_split = z_guess[:, -1]
+        z_val = simulate_steps(step, z_split, u[None, n_fit - 1 : N - 1], sol.theta)
         validation = fit_percent(y[n_fit:], z_val[0, 1:])
     warnings += identifiability_warnings(NAMES, theta, std)
 
@@ -188,7 +198,7 @@ def fit_linear(
         solve_time=sol.solve_time,
         warnings=warnings,
         params=fitted,
-        extra={"samples_fit": n_fit, "samples_validation": N - n_fit},
+        extra={"samples_fit": n_fit, "samples_validation": N - n_fit, "drift_at_split_m": drift},
         bounds={name: (float(lo), float(hi)) for name, lo, hi in zip(NAMES, lb * _THETA_SCALE, ub * _THETA_SCALE)},
         status=sol.status,
         problems=solver_problems(sol.status, sol.iterations),
