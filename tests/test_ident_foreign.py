@@ -102,14 +102,34 @@ def test_step_log_gives_every_step(name):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "short steps after a history read K_v 5-9 % low (key offsets): the chambers' common-mode pressure settles "
-    "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
+    "K_v reads 5.0-8.5 % low (key offsets; SMALL 0.395/0.398 against 0.432/0.422, HEAVY 0.669/0.660 against "
+    "0.713/0.694): the windows' mean velocities are 84-97 % (ext) and 100-121 % (ret) of the plant's steady "
+    "velocity (its equations solved for dv = dp_A = dp_B = 0), and the step responses do not follow one linear "
+    "response with one slow mode (rms 0.3-0.9 mm against the encoder's 0.11 mm: the chambers' time constant "
+    "goes as chamber length / speed), so steps.approach_fit's extrapolation is refused. Even exact steady "
+    "velocities would miss the key in retraction: the key's middle-half mean is a transient, 1.10 (SMALL) and "
+    "1.12 (HEAVY) times the steady velocity (0.98 in extension)"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
     _, offsets, (kv_ext, kv_ret) = _plant(name)
     report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
     assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_extrapolation_refused_where_no_linear_response_fits(name):
+    # The foreign rigs' step responses are not one linear response with one slow mode: the step
+    # stage reports each step's extrapolated velocity but reads K_v from the windows, and says why.
+    report = steps.fit_steps(_step_log(name), *_plant(name)[1], stroke=SPECS[name].stroke)
+    floor = plants.ENCODER / np.sqrt(12.0)
+    for d in ("ext", "ret"):
+        fit = report.extra["approach"][d]
+        assert fit["rms_m"] > steps.RESPONSE_RMS * floor and fit["velocity"] == "window mean"
+        assert any(f"the {d} steps' responses do not follow one linear response" in w for w in report.warnings)
+    steady = [s for s in report.extra["steps"] if s["status"] == "steady"]
+    assert all(s["velocity_inf"] is not None and s["velocity_inf_std"] > 0 for s in steady)
+    assert all(s["Kv"] == pytest.approx(abs(s["velocity"] / s["u"])) for s in steady)
 
 
 def test_auto_on_heavy_step_log_linear_validates(thesis):

@@ -36,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from msplab.identification.fitting import FitReport, fit_percent, residual_stats
 from msplab.identification.logs import Log, LogError
@@ -65,6 +66,15 @@ EXTRAPOLATION_LIMIT = 2.0
 (the opening's edge is rounded): the step fit is then reported as not identified."""
 MIN_U = 0.15
 """Steps with a smaller control input are left out of the K_v-against-opening line, V."""
+TAU_RANGE = (0.02, 30.0)
+"""Bounds of the slow approach's time constant, s."""
+STEADY_SE = 0.02
+"""Largest relative standard error of the steady velocities of :func:`approach_fit` (median over a
+direction's steps) for K_v to be read from them."""
+RESPONSE_RMS = 2.0
+"""Largest root-mean-square residual of :func:`approach_fit`, in units of the encoder's
+quantisation (step / sqrt(12)), for its steady velocities to be used: beyond it the steps do
+not follow one linear response and its extrapolation is not evidence."""
 
 
 @dataclass
@@ -89,6 +99,9 @@ class Step:
         Fit percent of the line over the steady window.
     residuals : ndarray or None
         Residuals of that line, m.
+    velocity_inf, velocity_inf_std : float
+        Steady velocity the step is heading to and its standard error, m/s, from
+        :func:`approach_fit` (NaN when not fitted).
     u, Kv : float
         Control input (V) and K_v (m/(V s)), set by :func:`fit_steps`.
     """
@@ -103,6 +116,8 @@ class Step:
     status: str = ""
     fit: float = float("nan")
     residuals: np.ndarray | None = None
+    velocity_inf: float = float("nan")
+    velocity_inf_std: float = float("nan")
     u: float = float("nan")
     Kv: float = float("nan")
 
@@ -118,6 +133,7 @@ class Step:
         return {
             "t0_s": float(self.t0), "duration_s": (self.stop - self.start) * 0.01, "u_valve_V": float(self.u_valve),
             "status": self.status, "velocity": f(self.velocity), "velocity_std": f(self.velocity_std),
+            "velocity_inf": f(self.velocity_inf), "velocity_inf_std": f(self.velocity_inf_std),
             "steady_from_s": f((self.window[0] - self.start) * 0.01) if self.status == "steady" else None,
             "u": f(self.u), "Kv": f(self.Kv),
         }
@@ -198,6 +214,152 @@ def steady_window(t: np.ndarray, y: np.ndarray, stroke: float) -> tuple[int, flo
     return "not steady"
 
 
+@dataclass
+class Approach:
+    """One direction's step responses fitted jointly (:func:`approach_fit`).
+
+    Attributes
+    ----------
+    velocity_inf, velocity_inf_std : ndarray, shape (n,)
+        Steady velocity of each step and its standard error, m/s.
+    shape : dict of str to float
+        The shared response: ``wn`` (rad/s), ``zeta``, ``slow_fraction`` (a), ``tau`` (s),
+        ``delay`` (s).
+    shape_std : dict of str to float
+        Their standard errors.
+    rms : float
+        Root-mean-square residual, m.
+    """
+
+    velocity_inf: np.ndarray
+    velocity_inf_std: np.ndarray
+    shape: dict
+    shape_std: dict
+    rms: float
+
+
+SHAPE = ("wn", "zeta", "slow_fraction", "tau", "delay")
+_SHAPE_START = np.array([20.0, 0.7, 0.0, 1.0, 0.05])
+_SHAPE_LOW = np.array([2.0, 0.05, -1.0, TAU_RANGE[0], 0.0])
+_SHAPE_HIGH = np.array([200.0, 5.0, 0.9, TAU_RANGE[1], 0.3])
+
+
+def unit_response(t: np.ndarray, wn: float, zeta: float, slow_fraction: float, tau: float, delay: float) -> np.ndarray:
+    """Position (m) at times ``t`` (s) after a unit step of velocity demand at t = 0.
+
+    The velocity responds as ``G(s) = ((1 - a) tau s + 1) w_n^2 / ((tau s + 1)(s^2 + 2 zeta w_n s +
+    w_n^2))`` (unit steady gain) after a dead time ``delay`` (s): a fast second-order mode and a
+    slow first-order one carrying the fraction ``a`` of the steady velocity (a > 0 approaches it
+    from below, a < 0 from above). The position ``G(s)/s^2`` in partial fractions,
+    ``h(t) = t - a tau - 2 zeta / w_n + sum_i r_i exp(p_i t)`` over the three poles ``p_i`` of
+    G (coinciding poles are moved apart by 1e-7 w_n, far below what a fit resolves).
+    """
+    root = np.sqrt(complex(zeta**2 - 1.0))
+    poles = np.array([-1.0 / tau, wn * (-zeta + root), wn * (-zeta - root)], complex)
+    for i in (1, 2):
+        if np.abs(poles[i] - poles[:i]).min() < 1e-7 * wn:
+            poles[i] += 1e-7 * wn * i
+    numerator = wn**2 * ((1.0 - slow_fraction) * tau * poles + 1.0)
+    spread = np.array([np.prod(np.delete(poles[i] - poles, i)) for i in range(3)])
+    residues = numerator / (poles**2 * tau * spread)
+    s = np.maximum(np.asarray(t, float) - delay, 0.0)
+    h = s - slow_fraction * tau - 2.0 * zeta / wn + (residues[None, :] * np.exp(np.outer(s, poles))).sum(axis=1).real
+    return np.where(s > 0.0, h, 0.0)
+
+
+def approach_fit(holds: list[tuple[np.ndarray, np.ndarray]]) -> Approach:
+    """Fit the step responses of one direction jointly: ``y_i(t) = c_i + v_inf_i h(t) + b_i tau (1 - exp(-t / tau))``.
+
+    ``h`` is :func:`unit_response`, its five shape parameters shared by the direction's steps
+    (one valve, one pair of chambers); ``c_i``, ``v_inf_i`` and ``b_i`` are each step's: its
+    start position, steady velocity and the slow mode's velocity left over from the steps before
+    (the slow mode does not die out in a short rest). Nonlinear least squares (scipy ``least_squares``, bounded); standard errors
+    from its Jacobian with the residual variance floored at the encoder's quantisation.
+
+    Parameters
+    ----------
+    holds : list of (ndarray, ndarray)
+        Each step's (time from the switch s, position m), from the switch to the end of its
+        steady window.
+    """
+    n = len(holds)
+    t_all = np.concatenate([t for t, _ in holds])
+    y_all = np.concatenate([y for _, y in holds])
+    which = np.repeat(np.arange(n), [len(t) for t, _ in holds])
+    cache: dict[tuple, np.ndarray] = {}
+
+    def residual(p):
+        shape = tuple(p[3 * n :])
+        if shape not in cache:  # the per-step columns of the Jacobian reuse one response
+            cache.clear()
+            cache[shape] = unit_response(t_all, *shape)
+        tau = shape[3]
+        carried = tau * -np.expm1(-t_all / tau)
+        return p[3 * which] + p[3 * which + 1] * cache[shape] + p[3 * which + 2] * carried - y_all
+
+    p0 = []
+    for t, y in holds:
+        tail = slice(len(t) // 2, None)
+        slope = np.polyfit(t[tail], y[tail], 1)[0]
+        p0 += [y[0], slope, 0.0]
+    p0 = np.concatenate([p0, _SHAPE_START])
+    lo = np.concatenate([np.full(3 * n, -np.inf), _SHAPE_LOW])
+    hi = np.concatenate([np.full(3 * n, np.inf), _SHAPE_HIGH])
+    sol = least_squares(residual, p0, bounds=(lo, hi), x_scale="jac")
+    dof = max(len(sol.fun) - len(p0), 1)
+    s2 = max(float(sol.fun @ sol.fun) / dof, ENCODER_STEP**2 / 12.0)
+    se = np.sqrt(np.abs(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)))) * np.sqrt(s2)
+    return Approach(
+        sol.x[1 : 3 * n : 3].copy(), se[1 : 3 * n : 3].copy(),
+        dict(zip(SHAPE, map(float, sol.x[3 * n :]))), dict(zip(SHAPE, map(float, se[3 * n :]))),
+        float(np.sqrt(np.mean(sol.fun**2))),
+    )
+
+
+def _steady_velocities(
+    t: np.ndarray, y: np.ndarray, mine: list[Step], d: str, warnings: list[str]
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Velocities (m/s) and standard errors K_v is read from for the steady steps ``mine`` of direction ``d``.
+
+    Fits :func:`approach_fit` to the steps' holds, from the switch to the end of the steady
+    window, and sets each step's ``velocity_inf``. When the fit's residual is within
+    :data:`RESPONSE_RMS` of the encoder's quantisation and the median relative standard error of
+    the steady velocities is under :data:`STEADY_SE`, those are the velocities (a warning names
+    each step whose window mean is more than two standard errors from its steady velocity: K_v
+    then rests on the extrapolation), else the windows' mean velocities, with a warning saying why. Returns the summary
+    (shape, its standard errors, ``velocity``: ``"steady"`` or ``"window mean"``) too.
+    """
+    fit = approach_fit([(t[s.start : s.window[1]] - t[s.start], y[s.start : s.window[1]]) for s in mine])
+    for s, v, e in zip(mine, fit.velocity_inf, fit.velocity_inf_std):
+        s.velocity_inf, s.velocity_inf_std = float(v), float(e)
+    relative = float(np.median(fit.velocity_inf_std / np.abs(fit.velocity_inf)))
+    floor = ENCODER_STEP / np.sqrt(12.0)
+    shape = f"slow fraction {fit.shape['slow_fraction']:+.3f}, tau {fit.shape['tau']:.3g} +- {fit.shape_std['tau']:.2g} s"
+    why = []
+    if fit.rms > RESPONSE_RMS * floor:
+        why.append(f"do not follow one linear response (rms {1e3 * fit.rms:.2f} mm against the encoder's {1e3 * floor:.2f} mm)")
+    if not relative < STEADY_SE:
+        why.append(f"do not fix their steady velocities (median standard error {100 * relative:.1f} %)")
+    use = not why
+    if not use:
+        warnings.append(
+            f"the {d} steps' responses {' and '.join(why)} ({shape}): K_v_{d} is read from the windows' mean "
+            f"velocities, which a slow mode may leave short of steady"
+        )
+    else:
+        for s in mine:
+            if abs(s.velocity_inf - s.velocity) > 2.0 * s.velocity_inf_std:
+                warnings.append(
+                    f"step at t = {s.t0:.2f} s to {s.u_valve:.3f} V: window mean {s.velocity:.4f} m/s, heading to "
+                    f"{s.velocity_inf:.4f} +- {s.velocity_inf_std:.4f} m/s ({shape}): K_v rests on the extrapolation"
+                )
+    summary = {"shape": fit.shape, "shape_std": fit.shape_std, "rms_m": fit.rms,
+               "velocity": "steady" if use else "window mean"}
+    if use:
+        return fit.velocity_inf, fit.velocity_inf_std, summary
+    return np.array([s.velocity for s in mine]), np.array([s.velocity_std for s in mine]), summary
+
+
 def offset_from_steps(du: np.ndarray, v: np.ndarray, threshold: float = OFFSET_VELOCITY) -> float:
     """Valve opening (V from rest) whose steady speed is ``threshold`` (m/s), from steps of one direction.
 
@@ -264,11 +426,14 @@ def fit_steps(
     offsets = {"ext": V_hi, "ret": V_low}
     sign = {"ext": 1.0, "ret": -1.0}
     name = {"ext": "V_hi", "ret": "V_low"}
-    curves = {}
+    curves, approaches = {}, {}
     for d in ("ext", "ret"):
         mine = [s for s in steps if s.direction == d and s.status == "steady" and sign[d] * s.velocity > 0]
+        if not mine:
+            continue
+        velocity, velocity_std, approaches[d] = _steady_velocities(log.t, y, mine, d, warnings)
         du = np.array([abs(s.u_valve - rest) for s in mine])
-        speed = np.array([sign[d] * s.velocity for s in mine])
+        speed = sign[d] * velocity
         if offsets[d] is None:
             try:
                 offsets[d] = offset_from_steps(du, speed)
@@ -282,10 +447,11 @@ def fit_steps(
                     f"{name[d]} = {offsets[d]:.3f} V is extrapolated from steps no slower than {speed.min():.3f} m/s "
                     f"(the 2.5 cm/s rule needs a step near it, or ramp offsets): K_v_{d} rests on it"
                 )
-        for s in mine:
+        for s, v in zip(mine, velocity):
             s.u = sign[d] * (abs(s.u_valve - rest) - offsets[d])
-            s.Kv = abs(s.velocity / s.u) if sign[d] * s.u > 0 else float("nan")
-        used = [s for s in mine if abs(s.u) >= MIN_U and np.isfinite(s.Kv)]
+            s.Kv = abs(v / s.u) if sign[d] * s.u > 0 else float("nan")
+        keep = [i for i, s in enumerate(mine) if abs(s.u) >= MIN_U and np.isfinite(s.Kv)]
+        used = [mine[i] for i in keep]
         if not used:
             warnings.append(f"no steady {d} step opens the valve {MIN_U} V past {name[d]}: K_v_{d} not identified")
             continue
@@ -300,7 +466,7 @@ def fit_steps(
             std[f"Kv_{d}"] = float(np.sqrt(g @ cov @ g))
             curves[d] = {"slope_per_V": float(coef[0]), "at_0V": float(coef[1]), "u_range_V": [float(u.min()), float(u.max())]}
         else:
-            se = np.array([abs(s.velocity_std / s.u) for s in used])
+            se = np.array([abs(velocity_std[i] / mine[i].u) for i in keep])
             estimates[f"Kv_{d}"] = float(kv.mean())
             spread = float(kv.std(ddof=1)) if len(kv) > 1 else 0.0
             std[f"Kv_{d}"] = float(max(spread, np.sqrt(np.mean(se**2))) / np.sqrt(len(kv)))
@@ -329,5 +495,6 @@ def fit_steps(
             "steps_total": len(steps),
             "offsets_used": {"V_hi": offsets["ext"], "V_low": offsets["ret"]},
             "Kv_curve": curves,
+            "approach": approaches,
         },
     )
