@@ -10,11 +10,25 @@ Steady velocity. A hold's samples (at least :data:`MIN_STEADY` s of them, within
 :data:`STOP_MARGIN` of neither end stop) are fitted by a line from a start time that moves
 forward in 50 ms steps from the valve switching; the first start from which a parabola through
 the rest of the hold has the same slope over its three thirds (spread under
-:data:`STEADY_CHANGE`, 2 %, of the velocity plus two standard errors) is the steady window (pneumatic chambers settle slowly: a slow
+:data:`STEADY_CHANGE`, 1 %, of the velocity plus two standard errors) is the steady window (pneumatic chambers settle slowly: a slow
 pressure mode can keep the velocity drifting for a second after the first overshoot). A hold whose
 piston moved less than :data:`MIN_TRAVEL` encoder steps did not move (the valve sat inside its
 dead band); a hold with no agreeing window never reached steady state. Both are named in the
 report's warnings and skipped.
+
+Steady velocity a step is heading to. A window that passes that test can still be short of
+steady: a slow mode (the chambers' common-mode pressure) may leave the velocity creeping for
+seconds, longer than a short hold. :func:`approach_fit` therefore fits each direction's steady
+steps jointly, from the switch to the end of the window, as one linear response (a fast
+second-order mode and a slow first-order one, :func:`unit_response`) shared by the steps,
+scaled by each step's steady velocity, plus each step's start position and the slow mode's
+velocity carried over from the steps before. Every step reports both velocities (``velocity``,
+the window mean, and ``velocity_inf``, with standard errors). K_v is read from the steady
+velocities only where that model holds: its residual within :data:`RESPONSE_RMS` of the
+encoder's quantisation and the steady velocities fixed to :data:`STEADY_SE`; otherwise from the
+window means, with a warning saying which test failed (a nonlinear rig whose slow time constant
+changes with position and speed fails the first). ``extra["approach"]`` has each direction's
+shape, its standard errors, the residual and which velocities were used.
 
 From velocities to K_v. K_v of (5.25) is velocity per volt of *control input*, the input after
 the friction function, so each step's valve voltage is turned into ``u = u_valve - 5 - V_hi``
