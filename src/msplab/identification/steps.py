@@ -282,13 +282,14 @@ def unit_response(t: np.ndarray, wn: float, zeta: float, slow_fraction: float, t
 
 
 def approach_fit(holds: list[tuple[np.ndarray, np.ndarray]]) -> Approach:
-    """Fit the step responses of one direction jointly: ``y_i(t) = c_i + v_inf_i h(t) + b_i tau (1 - exp(-t / tau))``.
+    """Fit one direction's step responses jointly, ``y_i(t) = c_i + v_inf_i h(t) + b_i tau (1 - exp(-t/tau))``.
 
     ``h`` is :func:`unit_response`, its five shape parameters shared by the direction's steps
     (one valve, one pair of chambers); ``c_i``, ``v_inf_i`` and ``b_i`` are each step's: its
     start position, steady velocity and the slow mode's velocity left over from the steps before
-    (the slow mode does not die out in a short rest). Nonlinear least squares (scipy ``least_squares``, bounded); standard errors
-    from its Jacobian with the residual variance floored at the encoder's quantisation.
+    (the slow mode does not die out in a short rest). Nonlinear least squares (scipy
+    ``least_squares``, bounded); standard errors from its Jacobian with the residual variance
+    floored at the encoder's quantisation.
 
     Parameters
     ----------
@@ -340,8 +341,9 @@ def _steady_velocities(
     :data:`RESPONSE_RMS` of the encoder's quantisation and the median relative standard error of
     the steady velocities is under :data:`STEADY_SE`, those are the velocities (a warning names
     each step whose window mean is more than two standard errors from its steady velocity: K_v
-    then rests on the extrapolation), else the windows' mean velocities, with a warning saying why. Returns the summary
-    (shape, its standard errors, ``velocity``: ``"steady"`` or ``"window mean"``) too.
+    then rests on the extrapolation), else the windows' mean velocities, with a warning saying
+    why. Returns the summary (shape, its standard errors, residual ``rms_m``, ``velocity``:
+    ``"steady"`` or ``"window mean"``) too.
     """
     fit = approach_fit([(t[s.start : s.window[1]] - t[s.start], y[s.start : s.window[1]]) for s in mine])
     for s, v, e in zip(mine, fit.velocity_inf, fit.velocity_inf_std):
@@ -443,9 +445,9 @@ def fit_steps(
     curves, approaches = {}, {}
     for d in ("ext", "ret"):
         mine = [s for s in steps if s.direction == d and s.status == "steady" and sign[d] * s.velocity > 0]
-        if not mine:
-            continue
-        velocity, velocity_std, approaches[d] = _steady_velocities(log.t, y, mine, d, warnings)
+        velocity = velocity_std = np.empty(0)
+        if mine:
+            velocity, velocity_std, approaches[d] = _steady_velocities(log.t, y, mine, d, warnings)
         du = np.array([abs(s.u_valve - rest) for s in mine])
         speed = sign[d] * velocity
         if offsets[d] is None:
