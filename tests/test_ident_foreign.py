@@ -11,8 +11,10 @@ import dataclasses
 import functools
 import json
 
+import casadi as ca
 import numpy as np
 import pytest
+from scipy.optimize import fsolve
 
 import plants
 from msplab.cli import main
@@ -115,6 +117,36 @@ def test_step_log_kv_within_5_percent(name):
     report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
     assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
+
+
+def _steady_velocity(spec, u_valve, guess):
+    """The rig's steady velocity (m/s) at a constant valve voltage: its own equations (tests/plants.py)
+    solved for zero acceleration and zero chamber-pressure rates at mid-stroke, bristles relaxed."""
+    z, u = ca.SX.sym("z", 5), ca.SX.sym("u")
+    rhs = ca.Function("rhs", [z, u], [plants._rhs(z, u, spec)])
+
+    def balance(w):
+        v, pA, pB = w[0], w[1] * 1e5, w[2] * 1e5
+        g = spec.F_coulomb + (spec.F_static - spec.F_coulomb) * np.exp(-((v / spec.v_stribeck) ** 2))
+        bristle = np.sign(v) * g / spec.sigma0 if spec.friction == "lugre" else 0.0
+        d = np.asarray(rhs([spec.stroke / 2, v, pA, pB, bristle], u_valve), float).ravel()
+        return [d[1] / 10.0, d[2] / 1e6, d[3] / 1e6]
+
+    w, _, ok, msg = fsolve(balance, [guess, 5.0, 4.0], full_output=True)
+    assert ok == 1, msg
+    return float(w[0])
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_kv_key_is_a_transient_when_retracting(name):
+    # Why the step-log K_v target is out of reach in retraction: the key (the mean velocity over the
+    # middle half of a stroke started from the rig's rest pressures) is 10-12 % above the rig's
+    # steady velocity when retracting, 2 % below it when extending.
+    spec, ((V_hi, V_low), (kv_ext, kv_ret)) = SPECS[name], _keys(name)
+    ext = kv_ext * 0.5 / _steady_velocity(spec, 5.0 + V_hi + 0.5, kv_ext * 0.5)
+    ret = kv_ret * 0.5 / _steady_velocity(spec, 5.0 - V_low - 0.5, -kv_ret * 0.5) * -1.0
+    assert 0.97 < ext < 0.99
+    assert 1.09 < ret < 1.14
 
 
 @pytest.mark.parametrize("name", sorted(SPECS))
