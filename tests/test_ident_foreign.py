@@ -11,8 +11,10 @@ import dataclasses
 import functools
 import json
 
+import casadi as ca
 import numpy as np
 import pytest
+from scipy.optimize import fsolve
 
 import plants
 from msplab.cli import main
@@ -102,8 +104,13 @@ def test_step_log_gives_every_step(name):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "short steps after a history read K_v 5-9 % low (key offsets): the chambers' common-mode pressure settles "
-    "over seconds (tests/plants.py, HEAVY: 0.30 -> 0.34 m/s over 2.5 s at u = 0.5 V), longer than the 0.4-1 s holds"))
+    "K_v reads 5.0-8.5 % low (key offsets; SMALL 0.395/0.398 against 0.432/0.422, HEAVY 0.669/0.660 against "
+    "0.713/0.694): the windows' mean velocities are 84-97 % (ext) and 100-121 % (ret) of the plant's steady "
+    "velocity (its equations solved for dv = dp_A = dp_B = 0), and the step responses do not follow one linear "
+    "response with one slow mode (rms 0.3-0.9 mm against the encoder's 0.11 mm: the chambers' time constant "
+    "goes as chamber length / speed), so steps.approach_fit's extrapolation is refused. Even exact steady "
+    "velocities would miss the key in retraction: the key's middle-half mean is a transient, 1.10 (SMALL) and "
+    "1.12 (HEAVY) times the steady velocity (0.98 in extension)"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
     _, offsets, (kv_ext, kv_ret) = _plant(name)
@@ -112,9 +119,51 @@ def test_step_log_kv_within_5_percent(name):
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the thesis's 3rd-order linear model holds 78-79 % of the held-out third on the 45 kg Stribeck rig "
-    "(step and random-u logs alike; the chambers' slow common-mode pressure is outside its structure)"))
+def _steady_velocity(spec, u_valve, guess):
+    """The rig's steady velocity (m/s) at a constant valve voltage: its own equations (tests/plants.py)
+    solved for zero acceleration and zero chamber-pressure rates at mid-stroke, bristles relaxed."""
+    z, u = ca.SX.sym("z", 5), ca.SX.sym("u")
+    rhs = ca.Function("rhs", [z, u], [plants._rhs(z, u, spec)])
+
+    def balance(w):
+        v, pA, pB = w[0], w[1] * 1e5, w[2] * 1e5
+        g = spec.F_coulomb + (spec.F_static - spec.F_coulomb) * np.exp(-((v / spec.v_stribeck) ** 2))
+        bristle = np.sign(v) * g / spec.sigma0 if spec.friction == "lugre" else 0.0
+        d = np.asarray(rhs([spec.stroke / 2, v, pA, pB, bristle], u_valve), float).ravel()
+        return [d[1] / 10.0, d[2] / 1e6, d[3] / 1e6]
+
+    w, _, ok, msg = fsolve(balance, [guess, 5.0, 4.0], full_output=True)
+    assert ok == 1, msg
+    return float(w[0])
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_kv_key_is_a_transient_when_retracting(name):
+    # Why the step-log K_v target is out of reach in retraction: the key (the mean velocity over the
+    # middle half of a stroke started from the rig's rest pressures) is 10-12 % above the rig's
+    # steady velocity when retracting, 2 % below it when extending.
+    spec, ((V_hi, V_low), (kv_ext, kv_ret)) = SPECS[name], _keys(name)
+    ext = kv_ext * 0.5 / _steady_velocity(spec, 5.0 + V_hi + 0.5, kv_ext * 0.5)
+    ret = kv_ret * 0.5 / _steady_velocity(spec, 5.0 - V_low - 0.5, -kv_ret * 0.5) * -1.0
+    assert 0.97 < ext < 0.99
+    assert 1.09 < ret < 1.14
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_step_log_extrapolation_refused_where_no_linear_response_fits(name):
+    # The foreign rigs' step responses are not one linear response with one slow mode: the step
+    # stage reports each step's extrapolated velocity but reads K_v from the windows, and says why.
+    report = steps.fit_steps(_step_log(name), *_plant(name)[1], stroke=SPECS[name].stroke)
+    floor = plants.ENCODER / np.sqrt(12.0)
+    for d in ("ext", "ret"):
+        fit = report.extra["approach"][d]
+        assert fit["rms_m"] > steps.RESPONSE_RMS * floor and fit["velocity"] == "window mean"
+        assert any(f"the {d} steps' responses do not follow one linear response" in w for w in report.warnings)
+    steady = [s for s in report.extra["steps"] if s["status"] == "steady"]
+    assert all(s["velocity_inf"] is not None and s["velocity_inf_std"] > 0 for s in steady)
+    assert all(s["Kv"] == pytest.approx(abs(s["velocity"] / s["u"])) for s in steady)
+
+
 def test_auto_on_heavy_step_log_linear_validates(thesis):
     result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke)
     assert result.stages[-1].fit_percent_validation >= 80.0
