@@ -13,17 +13,23 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# DAQP's C sources for the float MPC build (msplab.codegen.daqp_source): its PyPI sdist, fetched once
+DAQP_SRC := $(VENV)/.daqp-src
+$(DAQP_SRC): $(STAMP) src/msplab/codegen/daqp_source.py
+	$(BIN)/python -m msplab.codegen.daqp_source
+	touch $(DAQP_SRC)
+
 demo: $(STAMP)
 	$(BIN)/msplab demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) $(DAQP_SRC)
 	$(BIN)/python -m pytest -n 2 -q -m "not heavy and not realtime"
 	$(BIN)/python -m pytest -q -m "realtime and not heavy"
 
-test-heavy: $(STAMP)
+test-heavy: $(STAMP) $(DAQP_SRC)
 	$(BIN)/python -m pytest -n 2 -q -m heavy
 
-bench: $(STAMP)
+bench: $(STAMP) $(DAQP_SRC)
 	$(BIN)/pip install --quiet -e '.[dev,bench]'
 	for f in benchmarks/*.py; do $(BIN)/python $$f || exit 1; done
 

@@ -7,9 +7,17 @@
     ``u_valve, u`` and feeds the solution and multipliers back as the next warm start.
     The QP solver's own C comes along: ``qrqp`` is self-contained, ``daqp`` links the
     ``libdaqpstat.a`` that ships inside the casadi package; the other plugins generate no
-    C. There is no float build of the MPC: daqp's library is compiled for double (a float
-    ``casadi_real`` hands it float arrays as double pointers), and qrqp's float build fails
-    nearly every solve at its tolerances (tried on a closed loop at horizon 20).
+    C. A solve that fails (daqp's iteration limit :attr:`MPCSettings.max_iter
+    <msplab.mpc.linear_mpc.MPCSettings.max_iter>`, an infeasible QP) makes the C function
+    return non-zero (the example loop counts it in ``failures``): the caller falls back.
+
+    The float build (``precision="float"``, daqp only) solves the rescaled QP of
+    :mod:`msplab.mpc.qp_scaling` with DAQP compiled from its sources in single precision
+    (:mod:`msplab.codegen.daqp_source`; the package holds them under ``daqp/``): casadi's
+    ``libdaqpstat.a`` is double only. qrqp has no float build: its C compares against fixed
+    1e-12 and 1e-14 thresholds (``casadi_qrqp.hpp``), below float's resolution, and even on
+    the rescaled QP with its tolerances at 1e-4 it failed 16-17 of 1500 closed-loop solves at
+    horizon 20 and missed the double controls by up to 3.2 V.
 ``ekf_step(z, P, u, y) -> (z_next, P_next)``
     :meth:`msplab.mpc.observer.EKF.step_function`: one predict with the control ``u`` (V)
     held over the last sample and one update with the position ``y`` (m). The example loop
@@ -25,17 +33,26 @@ import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from msplab import twin
+from msplab.codegen.daqp_source import daqp_sources
 from msplab.codegen.package import CodegenError, Package, build, run_program, write_package
 from msplab.codegen.slmc import TOLERANCE, check_reference
 from msplab.models.parameters import Parameters, resolve
-from msplab.mpc.linear_mpc import LinearMPC
+from msplab.mpc.linear_mpc import LinearMPC, solver_options
+from msplab.mpc.qp_scaling import scale_problem
 from msplab.mpc.observer import EKF, STATE_NAMES
 
 SOLVER_LIBRARIES = {"qrqp": (), "daqp": ("libdaqpstat.a",)}
 """QP plugins whose solver generates C, and the casadi-shipped libraries their code links."""
+
+
+def float_step_function(mpc: LinearMPC) -> ca.Function:
+    """``mpc.step_function`` on the rescaled QP (:mod:`msplab.mpc.qp_scaling`) solved by daqp."""
+    scaled = scale_problem(mpc.problem, "daqp", solver_options(mpc.settings), mpc.stroke)
+    return mpc.step_function(scaled)
 
 
 def write_mpc_package(mpc: LinearMPC, out: str | Path, precision: str = "double") -> Package:
@@ -44,23 +61,29 @@ def write_mpc_package(mpc: LinearMPC, out: str | Path, precision: str = "double"
     Raises
     ------
     CodegenError
-        For a QP plugin that generates no C, or a float build (module docstring).
+        For a QP plugin that generates no C (or no float C), or a float build without
+        DAQP's sources (:func:`~msplab.codegen.daqp_source.source_directory`).
     """
     solver = mpc.settings.solver
     if solver not in SOLVER_LIBRARIES:
         raise CodegenError(
             f"MPC solver {solver!r} generates no C: allowed for code generation {', '.join(SOLVER_LIBRARIES)}"
         )
-    if precision == "float":
+    if precision == "float" and solver != "daqp":
         raise CodegenError(
-            "no float build of the MPC: daqp links a double-precision library and qrqp's float build fails "
-            "its solves; generate the MPC in double (the SLMC and the EKF build in float)"
+            f"no float build of the MPC with {solver!r}: its C compares against 1e-12 thresholds a float cannot "
+            "resolve and fails its solves; the float MPC is built with daqp (in single precision)"
         )
+    meta = {"controller": "mpc", "settings": {k: v if v != math.inf else "inf" for k, v in asdict(mpc.settings).items()}}
+    if precision == "float":
+        step, link = float_step_function(mpc), {"sources": daqp_sources("float")}
+        meta["qp"] = "rescaled (msplab.mpc.qp_scaling)"
+    else:
+        step, link = mpc.step_function(), {"casadi_libraries": SOLVER_LIBRARIES[solver]}
     return write_package(
-        mpc.step_function(), out, stream=("z", "r", "u_prev"),
+        step, out, stream=("z", "r", "u_prev"),
         feedback={"U0": "U", "lam_x0": "lam_x", "lam_g0": "lam_g"}, print_outputs=("u_valve", "u"),
-        precision=precision, meta={"controller": "mpc", "settings": {k: v if v != math.inf else "inf" for k, v in asdict(mpc.settings).items()}},
-        casadi_libraries=SOLVER_LIBRARIES[solver],
+        precision=precision, meta=meta, **link,
     )
 
 
@@ -182,4 +205,5 @@ def check_ekf_package(package: Package, mpc: LinearMPC, params: Parameters | str
             "passed": all(errors[name] <= tol for name, tol in tolerance.items()), "timing": timing}
 
 
-__all__ = ["MPCRecord", "check_ekf_package", "check_mpc_package", "record_mpc_loop", "SOLVER_LIBRARIES", "write_ekf_package", "write_mpc_package"]
+__all__ = ["MPCRecord", "check_ekf_package", "check_mpc_package", "float_step_function", "record_mpc_loop", "SOLVER_LIBRARIES",
+           "write_ekf_package", "write_mpc_package"]

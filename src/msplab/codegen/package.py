@@ -15,6 +15,8 @@
 ``Makefile``
     ``make`` builds ``libNAME.so`` (for :func:`casadi.external`) and ``NAME_loop`` with
     ``$(CC) $(CFLAGS)`` (default ``gcc -O2``).
+``LIB/`` (only with :class:`CSources`)
+    A library's headers, its ``src/*.c`` and its licence, compiled with the package.
 ``manifest.json``
     What the package holds (name, precision, inputs, outputs, the loop's wiring, the
     caller's ``meta``), read back by :func:`read_package`.
@@ -45,6 +47,38 @@ MANIFEST = "manifest.json"
 
 class CodegenError(ValueError):
     """Generated code could not be written, built, loaded or run (the message says which and why)."""
+
+
+@dataclass(frozen=True)
+class CSources:
+    """A C library compiled into a package from its sources (e.g. DAQP in single precision).
+
+    :func:`write_package` copies ``headers`` to ``NAME/`` and ``sources`` (its ``*.c``) to
+    ``NAME/src/`` inside the package, with the licence, so the package is self-contained
+    (the generated code includes ``<NAME/...h>``); the Makefile compiles them into the
+    library and the example loop.
+
+    Attributes
+    ----------
+    name : str
+        Directory name in the package (and the generated code's include prefix).
+    headers, sources : Path
+        Directories of the library's ``.h`` and ``.c`` files.
+    license : Path
+        The library's licence file, copied beside its headers.
+    cppflags, cflags : tuple of str
+        Preprocessor and compiler flags its build needs.
+    note : str
+        What it is, for the Makefile's comment.
+    """
+
+    name: str
+    headers: Path
+    sources: Path
+    license: Path
+    cppflags: tuple[str, ...] = ()
+    cflags: tuple[str, ...] = ()
+    note: str = ""
 
 
 @dataclass(frozen=True)
@@ -103,6 +137,7 @@ def write_package(
     precision: str = "double",
     meta: Mapping[str, Any] | None = None,
     casadi_libraries: Sequence[str] = (),
+    sources: CSources | None = None,
 ) -> Package:
     """Write ``function``'s C package into ``out`` (created; an older package's files replaced
     and its build outputs removed, so nothing stale is loaded before :func:`build`).
@@ -130,6 +165,8 @@ def write_package(
         Static libraries shipped inside the ``casadi`` package that the code links
         against (e.g. ``"libdaqpstat.a"`` for the daqp QP solver); the Makefile then
         takes headers and libraries from ``CASADI_DIR`` (this installation's, overridable).
+    sources : CSources or None
+        A library compiled from its sources into the package instead (:class:`CSources`).
 
     Returns
     -------
@@ -143,6 +180,9 @@ def write_package(
     """
     if precision not in PRECISIONS:
         raise CodegenError(f"precision = {precision!r}: allowed {', '.join(PRECISIONS)}")
+    if casadi_libraries and sources is not None:
+        raise CodegenError(f"{function.name()}: link casadi's libraries {list(casadi_libraries)} or compile "
+                           f"{sources.name} from its sources, not both")
     feedback = dict(feedback or {})
     initial = dict(initial or {})
     names_in, names_out = function.name_in(), function.name_out()
@@ -173,6 +213,8 @@ def write_package(
     name = function.name()
     for stale in (f"{name}.o", f"lib{name}.so", f"{name}_loop"):
         (directory / stale).unlink(missing_ok=True)
+    if sources is not None:
+        _copy_sources(sources, directory)
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": precision})
     generator.add(function)
     generator.generate(f"{directory}/")
@@ -182,9 +224,11 @@ def write_package(
         "outputs": {n: function.nnz_out(k) for k, n in enumerate(names_out)},
         "stream": list(stream), "feedback": feedback, "initial": values, "print": list(print_outputs),
         "meta": dict(meta or {}),
+        "sources": None if sources is None else {"name": sources.name, "note": sources.note,
+                                                  "cppflags": list(sources.cppflags), "cflags": list(sources.cflags)},
     }
     (directory / "main.c").write_text(_main_c(function, manifest))
-    (directory / "Makefile").write_text(_makefile(name, casadi_libraries))
+    (directory / "Makefile").write_text(_makefile(name, casadi_libraries, sources))
     try:
         text = json.dumps(manifest, indent=1, allow_nan=False)
     except ValueError as err:
@@ -282,11 +326,29 @@ def run_program(package: Package, rows: np.ndarray) -> tuple[np.ndarray, dict[st
     return outputs, timing
 
 
-def _makefile(name: str, casadi_libraries: Sequence[str]) -> str:
+def _copy_sources(sources: CSources, directory: Path) -> None:
+    target = directory / sources.name
+    shutil.rmtree(target, ignore_errors=True)
+    (target / "src").mkdir(parents=True)
+    for header in sorted(sources.headers.glob("*.h")):
+        shutil.copy2(header, target)
+    for source in sorted(sources.sources.glob("*.c")):
+        shutil.copy2(source, target / "src")
+    shutil.copy2(sources.license, target / "LICENSE")
+
+
+def _makefile(name: str, casadi_libraries: Sequence[str], sources: CSources | None = None) -> str:
     casadi = ""
     if casadi_libraries:
         casadi = (f"# headers and {', '.join(casadi_libraries)} as shipped inside the casadi Python package\n"
                   f"CASADI_DIR = {Path(ca.__file__).parent}\nCPPFLAGS = -I$(CASADI_DIR)/include\n")
+    objects = f"{name}.o"
+    if sources is not None:
+        casadi += (f"# {sources.note}: {sources.name}/, compiled with the package\n"
+                   f"CPPFLAGS = -I. -I{sources.name} {' '.join(sources.cppflags)}\n"
+                   f"EXTRA_CFLAGS = {' '.join(sources.cflags)}\n"
+                   f"LIB_SRC = $(wildcard {sources.name}/src/*.c)\n")
+        objects += " $(LIB_SRC:.c=.o)"
     libs = " ".join([*(f"$(CASADI_DIR)/{lib}" for lib in casadi_libraries), "-lm"])
     return f"""# Generated by msplab codegen: `make` builds the shared library and the example loop.
 CC = gcc
@@ -295,17 +357,19 @@ CFLAGS = -O2
 
 all: lib{name}.so {name}_loop
 
+%.o: %.c
+\t$(CC) $(CPPFLAGS) $(CFLAGS) $(EXTRA_CFLAGS) -fPIC -c $< -o $@
+
 {name}.o: {name}.c {name}.h
-\t$(CC) $(CPPFLAGS) $(CFLAGS) -fPIC -c {name}.c -o $@
 
-lib{name}.so: {name}.o
-\t$(CC) -shared {name}.o -o $@ $(LDLIBS)
+lib{name}.so: {objects}
+\t$(CC) -shared {objects} -o $@ $(LDLIBS)
 
-{name}_loop: main.c {name}.o
-\t$(CC) $(CPPFLAGS) $(CFLAGS) main.c {name}.o -o $@ $(LDLIBS)
+{name}_loop: main.c {objects}
+\t$(CC) $(CPPFLAGS) $(CFLAGS) main.c {objects} -o $@ $(LDLIBS)
 
 clean:
-\trm -f {name}.o lib{name}.so {name}_loop
+\trm -f {objects} lib{name}.so {name}_loop
 
 .PHONY: all clean
 """

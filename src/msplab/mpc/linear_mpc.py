@@ -156,7 +156,7 @@ class MPCSettings:
         return ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std)
 
 
-def _solver_options(settings: MPCSettings) -> dict[str, Any]:
+def solver_options(settings: MPCSettings) -> dict[str, Any]:
     """Options of the qpsol plugin: quiet, bounded iterations, no exception on failure."""
     common: dict[str, Any] = {"error_on_fail": False}
     n = settings.max_iter
@@ -248,7 +248,7 @@ def build_problem(
     lbg += [lo] * N + [-math.inf] * N
     ubg += [math.inf] * N + [hi] * N
     qp = {"x": ca.vertcat(U, eps), "p": p, "f": cost, "g": ca.vertcat(*rows)}
-    solver = ca.qpsol("mpc_qp", settings.solver, qp, _solver_options(settings))
+    solver = ca.qpsol("mpc_qp", settings.solver, qp, solver_options(settings))
     lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
     ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
     return MPCProblem(solver, qp, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
@@ -442,19 +442,26 @@ class LinearMPC:
         self._u_prev = self.u = u
         return float(valve_expr(u, self.control.V_hi, self.control.V_low))
 
-    def step_function(self) -> ca.Function:
+    def step_function(self, solver=None) -> ca.Function:
         """``mpc_step(z[4], r[N+1], u_prev, U0[N+1], lam_x0[N+1], lam_g0[m]) -> (u_valve, u, U[N+1], lam_x[N+1], lam_g[m])``.
 
         The QP solve and friction function of one sample (no observer, no fallback) as a
         CasADi Function for code generation. The warm-start inputs are passed to the solver;
         the plugins used here start from their own guess, as :meth:`solve` does.
+
+        Parameters
+        ----------
+        solver : callable or None
+            What solves the QP, called with the keywords of a ``casadi.qpsol`` Function and
+            returning its ``x``, ``lam_x``, ``lam_g`` (e.g. the rescaled QP of
+            :mod:`msplab.mpc.qp_scaling`); None: :attr:`problem`'s own solver.
         """
         P = self.problem
         N = P.horizon
         m = P.lbg.size
         z, r, u_prev = ca.MX.sym("z", 4), ca.MX.sym("r", N + 1), ca.MX.sym("u_prev")
         U0, lx, lg = ca.MX.sym("U0", N + 1), ca.MX.sym("lam_x0", N + 1), ca.MX.sym("lam_g0", m)
-        sol = P.solver(
+        sol = (solver or P.solver)(
             x0=U0, p=ca.vertcat(z, r[1:], u_prev), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg, lam_x0=lx, lam_g0=lg
         )
         u = sol["x"][0]
