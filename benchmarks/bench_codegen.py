@@ -7,9 +7,12 @@ Per step, median and 99th percentile over closed-loop records on the twin (1.2 r
   call alone inside the generated example loop, double and float (its own ``clock_gettime``
   figures: what a node pays).
 - MPC (horizon ``--horizon``, default 20): the QP solve from Python (``casadi.qpsol``, as
-  :class:`~msplab.mpc.linear_mpc.LinearMPC` times it) against the generated ``mpc_step`` in C,
-  for daqp and qrqp. Target (issue 9): C step p99 under 0.5 ms at horizon 20 or more.
-- EKF: the Python ``EKF.step`` (filterpy) against the generated ``ekf_step``. Target: under 100 us.
+  :class:`~msplab.mpc.linear_mpc.LinearMPC` times it) against the generated ``mpc_step`` in C:
+  daqp in double (casadi's library) and in float (the rescaled QP, DAQP compiled in single
+  precision), qrqp in double; each C build's largest |u_valve - Python| is printed beside it.
+  Target (issue 9): C step p99 under 0.5 ms at horizon 20 or more, double and float.
+- EKF: the Python ``EKF.step`` (filterpy) against the generated ``ekf_step``, double and
+  float. Target: under 100 us.
 
 Also each package's source size and gcc -O2 build time.
 
@@ -63,39 +66,47 @@ def mpc_and_ekf(horizon: int, duration: float, tmp: Path) -> None:
     t = np.arange(int(duration / 0.01)) * 0.01
     reference = 0.6 + 0.3 * np.sin(1.2 * t)
     figures: dict[str, tuple[float, float]] = {}
-    c_p99 = {}
+    c_p99, agreement = {}, {}
     record = None
-    for solver in ("daqp", "qrqp"):
+    for solver, precision in (("daqp", "double"), ("daqp", "float"), ("qrqp", "double")):
         mpc = make_controller("mpc", "thesis", horizon=horizon, solver=solver, reference_monitoring=False,
                               deadline=float("inf"))
         record = record_mpc_loop(mpc, "thesis", reference)
         ns = np.asarray(mpc.solve_times) * 1e9
         figures[f"QP solve from Python ({solver})"] = (float(np.median(ns)), float(np.percentile(ns, 99)))
-        package = _built(write_mpc_package(mpc, tmp / f"mpc-{solver}"), f"mpc_step {solver} N={horizon}")
-        _, timing = run_program(package, np.column_stack([record.z, record.r, record.u_prev]))
-        figures[f"mpc_step in C ({solver})"] = (timing["median_ns"], timing["p99_ns"])
-        c_p99[solver] = timing["p99_ns"] / 1e6
+        name = f"{solver} {precision}"
+        package = _built(write_mpc_package(mpc, tmp / f"mpc-{solver}-{precision}", precision),
+                         f"mpc_step {name} N={horizon}")
+        out, timing = run_program(package, np.column_stack([record.z, record.r, record.u_prev]))
+        figures[f"mpc_step in C ({name})"] = (timing["median_ns"], timing["p99_ns"])
+        c_p99[name] = timing["p99_ns"] / 1e6
+        agreement[name] = float(np.max(np.abs(out[record.solved, 0] - record.u_valve[record.solved])))
         if timing["failures"]:
-            print(f"  mpc_step {solver}: {timing['failures']} of {timing['calls']} C solves FAILED")
+            print(f"  mpc_step {name}: {timing['failures']} of {timing['calls']} C solves FAILED")
     _table(f"MPC step over {len(t)} samples, horizon {horizon}", figures, "QP solve from Python (daqp)")
-    for solver, ms in c_p99.items():
-        print(f"  C mpc_step ({solver}) p99 {ms:.3f} ms (target < 0.5 ms at N >= 20: "
-              f"{'met' if ms < 0.5 and horizon >= 20 else 'NOT met'})")
+    for name, ms in c_p99.items():
+        print(f"  C mpc_step ({name}) p99 {ms:.3f} ms (target < 0.5 ms at N >= 20: "
+              f"{'met' if ms < 0.5 and horizon >= 20 else 'NOT met'}); max |u_valve - Python| {agreement[name]:.2e} V")
     ekf = EKF(mpc.observer.model)
     ekf.step(record.y[0], record.u_prev[0])
-    package = _built(write_ekf_package(ekf, tmp / "ekf"), "ekf_step")
-    _, timing = run_program(package, np.column_stack([record.u_prev[1:], record.y[1:]]))
     clock = time.perf_counter_ns
     ns = np.empty(len(record.y) - 1)
     for k, (y, u) in enumerate(zip(record.y[1:].tolist(), record.u_prev[1:].tolist())):
         start = clock()
         ekf.step(y, u)
         ns[k] = clock() - start
-    ekf_figures = {"EKF.step (filterpy)": (float(np.median(ns)), float(np.percentile(ns, 99))),
-                   "ekf_step in C": (timing["median_ns"], timing["p99_ns"])}
+    ekf_figures = {"EKF.step (filterpy)": (float(np.median(ns)), float(np.percentile(ns, 99)))}
+    for precision in ("double", "float"):
+        ekf = EKF(mpc.observer.model)
+        ekf.step(record.y[0], record.u_prev[0])
+        package = _built(write_ekf_package(ekf, tmp / f"ekf-{precision}", precision), f"ekf_step {precision}")
+        _, timing = run_program(package, np.column_stack([record.u_prev[1:], record.y[1:]]))
+        ekf_figures[f"ekf_step in C ({precision})"] = (timing["median_ns"], timing["p99_ns"])
     _table("EKF step", ekf_figures, "EKF.step (filterpy)")
-    us = timing["median_ns"] / 1e3
-    print(f"  C ekf_step median {us:.3f} us (target < 100 us: {'met' if us < 100 else 'NOT met'})")
+    for precision in ("double", "float"):
+        median, p99 = (v / 1e3 for v in ekf_figures[f"ekf_step in C ({precision})"])
+        print(f"  C ekf_step ({precision}) median {median:.3f} us, p99 {p99:.3f} us "
+              f"(target < 100 us: {'met' if p99 < 100 else 'NOT met'} at p99)")
 
 
 def main() -> None:

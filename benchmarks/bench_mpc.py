@@ -14,8 +14,10 @@
     linear plus quadratic, on x_1..x_N): the comparison is valid on samples where the
     MPC's slack is 0 and counts the others. Times: do-mpc's ``make_step`` against the
     MPC's whole ``step`` (EKF, SLMC fallback, QP, friction function) in the closed loop.
-    Issue 9: the Python MPC step at least 20x faster (the generated C step, measured by
-    the code-generation benchmarks, at least 100x).
+    Issue 9: the Python MPC step at least 20x faster. The generated C step
+    (``msplab codegen mpc``: the QP and the friction function, as ``make_step`` solves
+    only the MPC) runs the same recorded problems in its example loop, double and float,
+    in the same run: at least 100x faster than ``make_step``.
 (b) The EKF's step (filterpy predict + update with the CasADi model) on the run's
     measurements: median and 99th percentile; issue 9: under 100 us.
 (c) 600 s of ``sine-1.2`` closed loop on the twin with MPC + EKF, and with the SLMC as the
@@ -34,8 +36,10 @@ import argparse
 import math
 import os
 import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -43,6 +47,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_qpsol import Recorder, c_stdout_silenced, record_run  # noqa: E402
 
+from msplab.codegen import build, run_program  # noqa: E402
+from msplab.codegen.mpc import write_mpc_package  # noqa: E402
+from msplab.models.friction_function import valve_expr  # noqa: E402
 from msplab.models.parameters import SAMPLE_TIME  # noqa: E402
 from msplab.mpc.linear_mpc import LinearMPC  # noqa: E402
 from msplab.mpc.observer import EKF, augmented_matrices, linear_observer_model  # noqa: E402
@@ -141,6 +148,29 @@ def compare_do_mpc(rec: Recorder) -> dict:
     return {"times": np.array(times), "diffs": np.array(diffs), "binding": binding}
 
 
+def generated_c(rec: Recorder, directory: Path) -> dict[str, dict]:
+    """The generated ``mpc_step`` of ``rec``'s MPC, double and float, on every recorded QP.
+
+    Returns
+    -------
+    dict
+        Per precision: ``timing`` (the example loop's, ns per call) and ``max_abs_du``, the
+        largest |u_valve(C) - u_valve(Python)| over the QPs the Python solver solved, V.
+    """
+    mpc = rec.mpc
+    rows = np.array([np.concatenate([q.z, q.r, [q.u_prev]]) for q in rec.qps])
+    solved = [mpc.solve(q.z, q.r, q.u_prev) for q in rec.qps]
+    python = np.array([float(valve_expr(U[0], mpc.control.V_hi, mpc.control.V_low)) for U, _, _ in solved])
+    ok = np.array([success for _, success, _ in solved])
+    figures = {}
+    for precision in ("double", "float"):
+        package = write_mpc_package(mpc, directory / precision, precision)
+        build(package)
+        out, timing = run_program(package, rows)
+        figures[precision] = {"timing": timing, "max_abs_du": float(np.max(np.abs(out[ok, 0] - python[ok])))}
+    return figures
+
+
 def ekf_times(rec: Recorder) -> tuple[np.ndarray, np.ndarray]:
     """Wall times (s) of the EKF's ``step`` and of its CasADi ``step_function`` on the run's data."""
     ekf = EKF(linear_observer_model(rec.mpc.model, rec.mpc.settings.tuning))
@@ -196,6 +226,17 @@ def main() -> None:
         print(f"    first control |u(do-mpc) - u(msplab)|: max {worst:.2e} V over {dm['diffs'].size} samples "
               f"(tolerance {AGREEMENT:g} V: {'agree' if worst <= AGREEMENT else 'DISAGREE'}); "
               f"{dm['binding']} samples with the stroke slack active or a failed QP not compared")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        generated = generated_c(rec, Path(tmp))
+    for precision, figures in generated.items():
+        timing = figures["timing"]
+        median, p99 = timing["median_ns"] / 1e3, timing["p99_ns"] / 1e3
+        line = f"    generated C mpc_step ({precision}): median {median:9.1f} us   p99 {p99:9.1f} us   "
+        if dm is not None:
+            ratio = theirs[0] / median
+            line += f"do-mpc / C on the median {ratio:7.0f} x (target >= 100x: {_verdict(ratio >= 100)}); "
+        print(line + f"max |u_valve - Python| {figures['max_abs_du']:.1e} V, {timing['failures']} failed solves")
 
     fp, cs = ekf_times(rec)
     med, p99 = _stats(fp)

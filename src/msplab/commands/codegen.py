@@ -3,7 +3,8 @@
 ``msplab codegen slmc|mpc|ekf --out DIR [--float] [--cylinder N] [--build]`` writes the
 SLMC's sample (:mod:`msplab.codegen.slmc`), the MPC's QP step or its EKF's step
 (:mod:`msplab.codegen.mpc`) as a package (:mod:`msplab.codegen.package`); ``--horizon``
-and ``--solver`` set the MPC's. With ``--build`` it runs ``make`` and replays a closed loop
+and ``--solver`` set the MPC's (``mpc --float``: daqp only, the rescaled QP with DAQP compiled
+in single precision, :mod:`msplab.codegen.mpc`). With ``--build`` it runs ``make`` and replays a closed loop
 of the Python controller on the twin through the example loop (1e-9 in double, 1e-3 V in
 float); a failed check exits with code 1.
 """
@@ -28,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cylinder", type=int, metavar="N",
                         help="platform cylinder 1-3 (Table 7.1 values); default the single actuator of chapter 6")
     parser.add_argument("--horizon", type=int, help="MPC horizon, samples (default the MPC's)")
-    parser.add_argument("--solver", help="MPC QP plugin that generates C: daqp (default) or qrqp")
+    parser.add_argument("--solver", help="MPC QP plugin that generates C: daqp (default) or qrqp (double only)")
     parser.add_argument("--build", action="store_true",
                         help="run make (gcc) and check the example loop against the Python controller")
     add_params_options(parser)
