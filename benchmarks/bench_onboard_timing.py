@@ -9,6 +9,9 @@ Two ways to close the 100 Hz loop of the three cylinders on the twin node (real-
     reference mode with the thesis's 0.5 s reference buffer: the nodes run the generated SLMC
     (``msplab codegen slmc``, compiled C loaded with ``casadi.external``) and the PC only
     streams references tagged for the sample they are due.
+``onboard-mpc``
+    the same stream, the nodes running the generated MPC + EKF (``msplab codegen
+    onboard-mpc``, horizon 20) with their preview read from the buffer.
 
 Each runs on a quiet machine and under load: ``--load`` busy-loop processes (default 2, both
 cores of this machine) started before the run and stopped after it, the same for both modes.
@@ -41,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from msplab.codegen import build, write_slmc_package
+from msplab.codegen.onboard_mpc import build_set, write_onboard_mpc
 from msplab.hardware.can_platform import BusConfig, CanPlatform
 from msplab.hardware.firmware import TwinRig
 from msplab.hardware.link import NullModem
@@ -50,7 +54,9 @@ from msplab.platform import make_controller
 from msplab.platform.slmc import SLMC
 
 BUFFER = 0.5
-"""Reference buffer of the onboard mode, s (the thesis's Bluetooth link)."""
+"""Reference buffer of the onboard modes, s (the thesis's Bluetooth link)."""
+MPC_HORIZON = 20
+"""Horizon of the onboard MPC, samples (its preview, 0.2 s, within the buffer)."""
 SERIAL = {"timeout": 0.01}
 
 
@@ -117,7 +123,7 @@ def one_run(mode: str, link: str, onboard: Path, reference: np.ndarray) -> dict:
     dev = np.abs(period - 10.0)
     # reference row each position belongs to: the PC's sample in pc-loop mode; in onboard mode
     # the row the buffered stream made due at the position's node sample
-    row = log.tick - log.tick[0] - int(round(BUFFER / 0.01)) if mode == "onboard" else np.arange(len(log.tick))
+    row = log.tick - log.tick[0] - int(round(BUFFER / 0.01)) if mode != "pc-loop" else np.arange(len(log.tick))
     ok = (row >= 0) & (row < len(reference)) & log.fresh.all(axis=1)
     y, r = log.y[ok], reference[row[ok]]
     return {
@@ -142,15 +148,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         package = write_slmc_package(SLMC.from_params("thesis").settings, Path(tmp) / "slmc")
         build(package)
+        build_set(write_onboard_mpc("thesis", Path(tmp) / "mpc", horizon=MPC_HORIZON))
+        onboard = {"onboard": package.directory, "onboard-mpc": Path(tmp) / "mpc", "pc-loop": package.directory}
         print(f"100 Hz loop of 3 cylinders on the twin node ({args.link} link), {args.duration:g} s per run; "
               f"load = {args.load} busy-loop processes")
-        print(f"{'mode':9s} {'load':>4s} {'violations':>10s} {'trips':>5s} {'period med':>10s} "
+        print(f"{'mode':11s} {'load':>4s} {'violations':>10s} {'trips':>5s} {'period med':>10s} "
               f"{'|dev| p99':>9s} {'max':>7s} {'overruns':>8s} {'missing':>7s} {'rms mm':>7s}")
         for busy in (0, args.load):
-            for mode in ("pc-loop", "onboard"):
+            for mode in ("pc-loop", "onboard", "onboard-mpc"):
                 with load(busy):
-                    f = one_run(mode, args.link, package.directory, reference)
-                print(f"{mode:9s} {busy:4d} {f['violations']:10d} {f['trips']:5d} {f['median']:8.3f}ms "
+                    f = one_run(mode, args.link, onboard[mode], reference)
+                print(f"{mode:11s} {busy:4d} {f['violations']:10d} {f['trips']:5d} {f['median']:8.3f}ms "
                       f"{f['p99']:7.3f}ms {f['max']:5.1f}ms {f['overruns']:8d} {f['missing']:7d} {f['rms_mm']:7.2f}")
 
 

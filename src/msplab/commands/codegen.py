@@ -6,7 +6,9 @@ SLMC's sample (:mod:`msplab.codegen.slmc`), the MPC's QP step or its EKF's step
 and ``--solver`` set the MPC's (``mpc --float``: daqp only, the rescaled QP with DAQP compiled
 in single precision, :mod:`msplab.codegen.mpc`). With ``--build`` it runs ``make`` and replays a closed loop
 of the Python controller on the twin through the example loop (1e-9 in double, 1e-3 V in
-float); a failed check exits with code 1.
+float); a failed check exits with code 1. ``msplab codegen onboard-mpc --out DIR [--horizon N]
+[--build]`` writes the MPC and EKF packages every node of the platform runs on board
+(:mod:`msplab.codegen.onboard_mpc`, ``msplab node --onboard DIR``).
 """
 
 from __future__ import annotations
@@ -16,14 +18,16 @@ import argparse
 from msplab.codegen.package import build
 from msplab.commands.common import CliError, add_params_options, emit, params_from_args
 
-TARGETS = ("slmc", "mpc", "ekf")
+TARGETS = ("slmc", "mpc", "ekf", "onboard-mpc")
 """Controllers ``msplab codegen`` generates."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``codegen``."""
     parser = subparsers.add_parser("codegen", help="generate C code of a controller (CasADi)")
-    parser.add_argument("target", choices=TARGETS, help="slmc, mpc (its QP step) or ekf (its observer step)")
+    parser.add_argument("target", choices=TARGETS,
+                        help="slmc, mpc (its QP step), ekf (its observer step) or onboard-mpc (the MPC and EKF "
+                             "packages of every cylinder, for msplab node --onboard; --build builds, the tests check)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     parser.add_argument("--float", action="store_true", help="single precision (casadi_real = float), as on a dsPIC")
     parser.add_argument("--cylinder", type=int, metavar="N",
@@ -45,6 +49,8 @@ def _codegen(args: argparse.Namespace) -> int:
     if args.target == "slmc" and (args.horizon is not None or args.solver is not None):
         raise CliError("--horizon and --solver are MPC options (codegen mpc or ekf)")
     precision = "float" if args.float else "double"
+    if args.target == "onboard-mpc":
+        return _onboard_set(args, params)
     if args.target == "slmc":
         from msplab.codegen.slmc import check_package, write_slmc_package
         from msplab.platform.slmc import SLMC
@@ -84,3 +90,20 @@ def _codegen(args: argparse.Namespace) -> int:
     result["files"] = package.files()
     emit(args, result, text)
     return code
+
+
+def _onboard_set(args: argparse.Namespace, params) -> int:
+    from msplab.codegen.onboard_mpc import build_set, write_onboard_mpc
+
+    if args.float or args.cylinder is not None:
+        raise CliError("onboard-mpc: the nodes load double packages (casadi.external) for every cylinder; "
+                       "--float and --cylinder do not apply")
+    options = {k: v for k, v in (("horizon", args.horizon), ("solver", args.solver)) if v is not None}
+    packages = write_onboard_mpc(params, args.out, len(params.cylinders), **options)
+    result = {"target": args.target, "directory": args.out, "packages": [p.directory.name for p in packages]}
+    text = f"wrote the onboard MPC set ({', '.join(result['packages'])}) to {args.out}"
+    if args.build:
+        result["build_s"] = build_set(packages)
+        text += f"; built in {result['build_s']:.2f} s"
+    emit(args, result, text)
+    return 0

@@ -57,7 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--can-log", metavar="FILE", help="CAN log of the node's side (.asc, .blf)")
     parser.add_argument("--onboard", metavar="DIR",
                         help="reference mode runs this built generated SLMC (msplab codegen slmc --build) "
-                             "instead of the Python SLMC")
+                             "or onboard MPC set (msplab codegen onboard-mpc --build; needs the reference "
+                             "buffer) instead of the Python SLMC")
     add_params_options(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.set_defaults(func=_node)
@@ -71,7 +72,7 @@ def _node(args: argparse.Namespace) -> int:
     except HardwareError as err:
         raise CliError(str(err)) from None
     previous = signal.signal(signal.SIGTERM, lambda *_: node.request_stop())
-    controller = f"generated SLMC from {args.onboard}" if args.onboard else "Python SLMC"
+    controller = f"{type(rig.nodes[0].controller).__name__} from {args.onboard}" if args.onboard else "Python SLMC"
     print(f"ready: twin node on {config.interface} {config.channel} ({args.clock}), nodes {list(rig.present)}, "
           f"onboard {controller}",
           file=sys.stderr, flush=True)

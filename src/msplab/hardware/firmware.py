@@ -47,7 +47,8 @@ Rules
   (:class:`msplab.platform.slmc.SLMC`, Table 7.1 values per cylinder, with its reference
   monitoring of 6.4), or the same law compiled from generated C
   (:class:`msplab.codegen.GeneratedSLMC`, ``TwinRig(..., onboard=DIR)``), as the thesis's
-  nodes ran it; control-variable updates reconfigure it.
+  nodes ran it; control-variable updates reconfigure it. Or the MPC + EKF from generated C
+  (:class:`msplab.codegen.onboard_mpc.OnboardMPC`), whose preview is the buffered stream.
 - An encoder reading that jumps more than :data:`MAX_SPEED` times T is not fed to the
   onboard controller (:class:`GlitchGuard`).
 """
@@ -64,6 +65,7 @@ import numpy as np
 
 from msplab import twin as twin_module
 from msplab.codegen import GeneratedSLMC
+from msplab.codegen.onboard_mpc import OnboardMPC, onboard_controller
 from msplab.hardware.protocol import (
     FIRMWARE_VERSION,
     MASTER,
@@ -178,9 +180,10 @@ class NodeFirmware:
     ----------
     node : int
         Node id (cylinder number).
-    controller : SLMC or GeneratedSLMC
+    controller : SLMC, GeneratedSLMC or OnboardMPC
         The onboard position controller used in reference mode (``configure`` takes the
-        control variables of a ``ControlUpdate``).
+        control variables of a ``ControlUpdate``; its ``preview`` samples of reference come
+        from the buffer, :meth:`_preview`).
     V_hi, V_low : float
         The cylinder's valve offsets, V (for the jog voltage).
 
@@ -192,7 +195,7 @@ class NodeFirmware:
         ``ignored`` (PC updates dropped in lock-down, estop or disarmed).
     """
 
-    def __init__(self, node: int, controller: SLMC | GeneratedSLMC, V_hi: float, V_low: float) -> None:
+    def __init__(self, node: int, controller: SLMC | GeneratedSLMC | OnboardMPC, V_hi: float, V_low: float) -> None:
         self.node = node
         self.controller = controller
         self.V_hi, self.V_low = V_hi, V_low
@@ -365,6 +368,14 @@ class NodeFirmware:
         self.valve = dac_voltage(valve)
         return self.valve
 
+    def _preview(self, tick: int) -> list[float]:
+        """The onboard controller's reference preview: the reference of this sample, then the
+        buffered ones of the samples after it (a missing one holds the one before)."""
+        preview = [self._reference.value]
+        for k in range(tick + 1, tick + self.controller.preview):
+            preview.append(self._buffer.get(k, preview[-1]))
+        return preview
+
     def _onboard(self, tick: int) -> tuple[float, bool]:
         """Reference mode: the SLMC on the buffered or latest reference."""
         if self.buffer_samples:
@@ -379,7 +390,7 @@ class NodeFirmware:
         if glitch:
             self.counters["glitches"] += 1
         try:
-            return self.controller.step(tick * SAMPLE_TIME, y, [self._reference.value]), False
+            return self.controller.step(tick * SAMPLE_TIME, y, self._preview(tick)), False
         except ControllerError:
             self.counters["controller_errors"] += 1
             return VALVE_CLOSED, False
@@ -433,7 +444,8 @@ class TwinRig:
     onboard : str, Path or None
         Directory of a built double-precision generated SLMC (``msplab codegen slmc --out
         DIR --build``): every node's reference-mode controller is that compiled C with its
-        cylinder's gains. None: the Python SLMC.
+        cylinder's gains; or of a built onboard MPC set (``msplab codegen onboard-mpc``,
+        :mod:`msplab.codegen.onboard_mpc`: needs the reference buffer). None: the Python SLMC.
     **twin_options
         Passed to :func:`msplab.twin.platform` / :func:`msplab.twin.single`.
 
@@ -472,7 +484,7 @@ class TwinRig:
             control = params.cylinders[i] if cylinders == 3 else params.control
             slmc = SLMC.from_params(params, cylinder=i if cylinders == 3 else None)
             if onboard is not None:
-                slmc = GeneratedSLMC.from_package(onboard, slmc.settings)
+                slmc = onboard_controller(onboard, params, i if cylinders == 3 else None, slmc.settings)
             self.nodes.append(NodeFirmware(NODES[i], slmc, control.V_hi, control.V_low))
         self.glitches = tuple(glitches)
         self.counters: Counter = Counter()
