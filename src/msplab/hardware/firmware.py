@@ -370,9 +370,10 @@ class NodeFirmware:
 
     def _preview(self, tick: int) -> list[float]:
         """The onboard controller's reference preview: the reference of this sample, then the
-        buffered ones of the samples after it (a missing one holds the one before)."""
+        buffered ones of the samples after it (a missing one holds the one before); one
+        sample for a controller that names no ``preview``."""
         preview = [self._reference.value]
-        for k in range(tick + 1, tick + self.controller.preview):
+        for k in range(tick + 1, tick + getattr(self.controller, "preview", 1)):
             preview.append(self._buffer.get(k, preview[-1]))
         return preview
 
