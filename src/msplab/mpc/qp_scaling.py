@@ -13,7 +13,7 @@ with ``D_i = 1 / sqrt(H_ii)`` (unit Hessian diagonal) and ``R_j = 1 / max_i |A_j
 position only through the scheduled spring, so these are constants). ``D`` and ``R`` are
 positive, so the scaled QP has the same minimiser ``x = D xs`` and the same active set;
 its multipliers are ``lam_x = lam_xs / D`` and ``lam_g = R lam_gs``. At horizon 20 the
-Hessian's condition number drops from 5.8e6 to the controls' own (about 60).
+Hessian's condition number at mid-stroke drops from 6.4e6 to 34 (46 at horizon 25).
 
 :meth:`ScaledQP.__call__` takes and returns the original problem's units with the keywords
 of a ``casadi.qpsol`` call, so :meth:`msplab.mpc.linear_mpc.LinearMPC.step_function` can
