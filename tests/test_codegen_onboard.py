@@ -47,6 +47,18 @@ def test_onboard_mpc_equals_the_python_mpc(platform_set, far, sine_and_steps):
     assert onboard.solves == python.solves and not onboard.fallbacks
 
 
+def test_onboard_mpc_falls_back_where_the_python_mpc_does(far, sine_and_steps, tmp_path):
+    # a solve past daqp's iteration limit: the compiled step returns non-zero, the onboard
+    # MPC takes its SLMC's command on the same samples as the Python MPC
+    build_set(write_onboard_mpc("thesis", tmp_path / "set", cylinders=1, horizon=HORIZON, max_iter=2))
+    onboard = OnboardMPC.from_set(tmp_path / "set", "thesis")
+    python = make_controller("mpc", "thesis", horizon=HORIZON, max_iter=2)
+    reference = sine_and_steps(6.0)
+    a, b = record_mpc_loop(python, far, reference), record_mpc_loop(onboard, far, reference)
+    assert python.fallbacks["solver"] > 20 and onboard.fallbacks == python.fallbacks
+    assert np.array_equal(a.solved, b.solved) and np.max(np.abs(a.u_valve - b.u_valve)) <= 1e-9
+
+
 def test_onboard_set_refuses_other_settings(tmp_path):
     with pytest.raises(CodegenError, match="not an onboard set"):
         OnboardMPC.from_set(tmp_path, "thesis", cylinder=0)

@@ -39,6 +39,26 @@ SET = "onboard-mpc"
 """The ``controller`` of an onboard set's manifest."""
 
 
+class _Bound:
+    """A Function evaluated through :meth:`casadi.Function.buffer` on numpy arrays bound once
+    (``inputs``, ``outputs``: one array per argument; a call costs microseconds, against the
+    hundreds a ``Function.__call__`` spends converting its arguments)."""
+
+    def __init__(self, function: ca.Function) -> None:
+        self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for i, array in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self.outputs):
+            self._buffer.set_res(i, memoryview(array))
+
+    def __call__(self) -> int:
+        """Evaluate; the generated code's return value (non-zero: it failed)."""
+        self._eval()
+        return int(self._buffer.ret())
+
+
 class CompiledEKF:
     """The EKF stepped through a compiled ``ekf_step`` (the Python filter's interface).
 
@@ -48,22 +68,27 @@ class CompiledEKF:
     """
 
     def __init__(self, function: ca.Function, ekf: EKF) -> None:
-        self.function, self.ekf, self.model = function, ekf, ekf.model
+        self.ekf, self.model = ekf, ekf.model
+        self._step = _Bound(function)
         self.reset()
 
     def reset(self, y0: float | None = None) -> None:
         """Forget the estimate (as :meth:`msplab.mpc.observer.EKF.reset`)."""
         self.ekf.reset(y0)
-        self._zP: tuple | None = None
+        self._started = False
 
     def step(self, y: float, u_prev: float) -> np.ndarray:
         """Estimate (4,) after the predict with ``u_prev`` (V) and the update with ``y`` (m)."""
-        if self._zP is None:
-            z = self.ekf.step(y, u_prev)
-            self._zP = (ca.DM(self.ekf.z), ca.DM(self.ekf.P))
-            return z
-        self._zP = tuple(self.function(self._zP[0], self._zP[1], u_prev, y))
-        return np.asarray(self._zP[0]).reshape(-1)
+        z, P, u, y_in = self._step.inputs
+        if not self._started:
+            estimate = self.ekf.step(y, u_prev)
+            z[:], P[:] = self.ekf.z, self.ekf.P.reshape(-1, order="F")
+            self._started = True
+            return estimate
+        u[0], y_in[0] = u_prev, y
+        self._step()
+        z[:], P[:] = self._step.outputs
+        return z.copy()
 
 
 class OnboardMPC(LinearMPC):
@@ -76,7 +101,7 @@ class OnboardMPC(LinearMPC):
 
     def attach(self, mpc_step: ca.Function, ekf_step: ca.Function) -> "OnboardMPC":
         """Solve through ``mpc_step`` and estimate through ``ekf_step`` from now on; returns self."""
-        self._mpc_step = mpc_step
+        self._mpc_step = _Bound(mpc_step)
         self.observer = CompiledEKF(ekf_step, self.observer)
         self.reset()
         return self
@@ -122,16 +147,14 @@ class OnboardMPC(LinearMPC):
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:
         """:meth:`LinearMPC.solve` through the compiled ``mpc_step`` (a non-zero return is a failed solve)."""
-        N, m = self.settings.horizon, self.problem.lbg.size
+        step = self._mpc_step
+        z_in, r_in, u_in = step.inputs[:3]  # the warm-start inputs stay 0: a cold start, as solve's
+        z_in[:], r_in[:], u_in[0] = z, r[: r_in.size], u_prev
         start = time.perf_counter()
-        try:
-            U = np.asarray(self._mpc_step(z, r[: N + 1], u_prev, np.zeros(N + 1), np.zeros(N + 1), np.zeros(m))[2])
-            success = True
-        except RuntimeError:
-            U, success = np.full(N + 1, math.nan), False
+        failed = step()
         seconds = time.perf_counter() - start
-        U = U.reshape(-1)
-        return U, success and bool(np.all(np.isfinite(U))), seconds
+        U = step.outputs[2].copy()
+        return U, not failed and bool(np.all(np.isfinite(U))), seconds
 
 
 def _settings(mpc: LinearMPC) -> dict:
