@@ -1,4 +1,6 @@
-"""C code generation for the controllers (CasADi ``CodeGenerator``): packages, the SLMC's Function, the onboard controller."""
+"""C code generation for the controllers (CasADi ``CodeGenerator``): packages, the SLMC's Function, the MPC and
+EKF packages (:mod:`msplab.codegen.mpc`, float through :mod:`msplab.codegen.daqp_source`), the onboard
+controllers (the SLMC, :mod:`msplab.codegen.onboard_mpc`)."""
 
 from msplab.codegen.controller import GeneratedSLMC
 from msplab.codegen.package import CodegenError, Package, build, load_function, read_package, run_program, write_package

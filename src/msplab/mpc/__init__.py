@@ -6,4 +6,6 @@
 :mod:`msplab.mpc.linear_mpc`
     Linear MPC with reference preview, stroke, input and rate constraints, a QP through
     ``casadi.qpsol``, a deadline and a fallback; registered as ``make_controller("mpc")``.
+:mod:`msplab.mpc.qp_scaling`
+    The MPC's QP rescaled (same minimiser) for a single-precision solver.
 """
