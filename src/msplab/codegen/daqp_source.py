@@ -94,7 +94,8 @@ def fetch(directory: Path | None = None) -> Path:
         if done.returncode != 0 or not archive.is_file():
             raise CodegenError(f"pip download daqp=={VERSION} failed ({done.returncode}): {done.stderr.strip()[-1500:]}")
         with tarfile.open(archive) as tar:
-            tar.extractall(tmp, filter="data")
+            # the "data" filter (no links out, no special files) where this Python has it (3.11.4+)
+            tar.extractall(tmp, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
         unpacked = Path(tmp) / f"daqp-{VERSION}"
         if not (unpacked / "csrc" / "src" / "daqp.c").is_file():
             raise CodegenError(f"{archive.name}: no csrc/src/daqp.c inside")
