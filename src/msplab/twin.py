@@ -377,6 +377,18 @@ def single(params: Parameters | str | None = None, **options) -> Twin:
     return Twin([resolve(params).actuator], None, **options)
 
 
+def implicit_euler_residual(rhs, theta: ca.SX, nz: int, nu: int, substeps: int, scale) -> ca.Function:
+    """The scaled residual of one implicit-Euler step, h = :data:`SAMPLE_TIME` / ``substeps``.
+
+    ``residual(z_new[nz], [z_old; u; theta]) = (z_new - z_old - h rhs(z_new, u, z_old, h)) / scale``
+    (SX), zero on the twin's step (arguments as :func:`implicit_euler_sample`).
+    """
+    h = SAMPLE_TIME / substeps
+    z_old, z_new, u = ca.SX.sym("z_old", nz), ca.SX.sym("z_new", nz), ca.SX.sym("u", nu)
+    residual = (z_new - z_old - h * rhs(z_new, u, z_old, h)) / ca.DM(list(scale))
+    return ca.Function("residual", [z_new, ca.vertcat(z_old, u, theta)], [residual])
+
+
 def implicit_euler_sample(rhs, theta: ca.SX, nz: int, nu: int, substeps: int, scale) -> ca.Function:
     """One sample of ``substeps`` implicit-Euler steps with the inputs held (the twin's scheme).
 
@@ -399,13 +411,9 @@ def implicit_euler_sample(rhs, theta: ca.SX, nz: int, nu: int, substeps: int, sc
     casadi.Function
         ``sample(z[nz], u[nu], theta) -> (z_next[nz], residual)``; ``residual`` is the largest
         scaled Newton residual of the substeps. Each step is solved by ``rootfinder``
-        ("fast_newton" from the previous state), so AD through ``sample`` gives exact
-        sensitivities (implicit-function theorem): identification shoots with it.
+        ("fast_newton" from the previous state) on :func:`implicit_euler_residual`.
     """
-    h = SAMPLE_TIME / substeps
-    z_old, z_new, u = ca.SX.sym("z_old", nz), ca.SX.sym("z_new", nz), ca.SX.sym("u", nu)
-    residual = (z_new - z_old - h * rhs(z_new, u, z_old, h)) / ca.DM(list(scale))
-    g = ca.Function("residual", [z_new, ca.vertcat(z_old, u, theta)], [residual])
+    g = implicit_euler_residual(rhs, theta, nz, nu, substeps, scale)
     solve = ca.rootfinder(
         "implicit_euler", "fast_newton", g, {"max_iter": 30, "abstol": 1e-10, "error_on_fail": False}
     )
@@ -418,21 +426,23 @@ def implicit_euler_sample(rhs, theta: ca.SX, nz: int, nu: int, substeps: int, sc
     return ca.Function("sample", [z, uu, th], [z_all[:, -1], ca.mmax(err_all)], ["z", "u", "theta"], ["z_next", "residual"])
 
 
-def actuator_sample(
+def actuator_step(
     params: ActuatorParameters, free: Sequence[str] = (), substeps: int = 5, friction: str = "stick-slip"
 ) -> ca.Function:
-    """One actuator's twin sample with parameters left free, for identification.
+    """One actuator's implicit-Euler step of the twin as a residual, parameters left free, for
+    identification (which makes every step's state a decision variable).
 
-    ``sample(z[4], u[2], theta) -> (z_next[4], residual)`` with ``z = (x, xdot, p_A, p_B)``
-    (SI), ``u = (u_valve [V], p_supply [Pa])`` held over the sample and ``theta`` the ``free``
-    parameters (names of :class:`ActuatorParameters` fields, or ``mass``) in that order.
+    ``residual(z_new[4], [z_old[4]; u[2]; theta]) -> r[4]`` (SX) with ``z = (x, xdot, p_A, p_B)``
+    (SI), ``u = (u_valve [V], p_supply [Pa])``, ``theta`` the ``free`` parameters (names of
+    :class:`ActuatorParameters` fields, or ``mass``) in that order, h = 10 ms / ``substeps``;
+    ``r`` is in the twin's Newton scale (m, m/s, bar, bar) and zero on the twin's step.
     """
     p, theta = params.symbolic(tuple(free))
 
     def rhs(z, u, z_start, h):
         return rhs_expr(z, u[0], u[1], p, friction, stick=(z_start[1], h))[0]
 
-    return implicit_euler_sample(rhs, theta, 4, 2, substeps, _SCALE)
+    return implicit_euler_residual(rhs, theta, 4, 2, substeps, _SCALE)
 
 
 def cylinder_actuators(params: Parameters) -> tuple[ActuatorParameters, ...]:

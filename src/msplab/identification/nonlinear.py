@@ -6,19 +6,26 @@ pressures p_A0, p_B0 that the thesis had to guess, 5.1.4). Everything else is th
 :class:`~msplab.models.parameters.ActuatorParameters` (the valve dead band included); the supply
 pressure is the log's ``ps_Pa`` column if it has one, else the prior's P_s.
 
-Discretisation: the twin's own sample (:func:`msplab.twin.actuator_sample`: implicit Euler,
-``substeps`` steps per 10 ms, default 5, h = 2 ms, Moreau's stick-slip), with the free
-parameters symbolic. Multiple shooting has one interval per 10 ms sample: every sample's
-state is a decision variable and the substeps inside it are solved by CasADi's rootfinder,
-whose sensitivities come from the implicit-function theorem; IPOPT runs with the constrained
-Gauss-Newton Hessian. A 60 s log is 6000 intervals, 24,000 states. Friction is the
-stick-slip clamp of :mod:`msplab.models.piston` (rounded over 0.05 N, so the constraints are
-smooth), chosen over the ``smooth`` (Brown-McPhee) form because the smooth law has no true
-sticking: under the sub-static forces that hold the piston still between the random levels
-it creeps, and over a minute the creep biases C_v and the friction against data that stick.
-The step matters for friction: the Moreau law's sticking impulse M v / h scales with h, so
-the model must step as the data's source does (h = 5 ms biased F_coulomb by +20 % to +56 % on
-a twin log made at 2 ms).
+Discretisation: the twin's own scheme (:func:`msplab.twin.actuator_step`: implicit Euler,
+``substeps`` steps per 10 ms sample, default 5, h = 2 ms, Moreau's stick-slip), with the free
+parameters symbolic. Multiple shooting is lifted to every step: each step's state is a
+decision variable and the implicit-Euler residual of each step is an equality constraint, an
+SX expression (no rootfinder inside the NLP; measurements sit on every ``substeps``-th node).
+IPOPT runs with the constrained Gauss-Newton Hessian. A 15 s window at 2 substeps is 3000
+steps, 12,000 states; an iteration costs about a third of the one-node-per-sample form with
+the steps solved by a rootfinder inside each interval, which this replaced (2.9 s against
+17 s of process time on the 9 s twin log of ``tests/test_ident_fits.py``).
+Friction is the stick-slip clamp of :mod:`msplab.models.piston`, rounded over
+:data:`ROUNDING` (0.5 N) in the fit instead of the twin's 0.05 N: with every step free, IPOPT
+chatters across the sharper stick/slip corner of a foreign rig's log and does not converge
+(300 iterations on the LuGre rig of ``tests/plants.py``, where 0.5 N converges in 45), and on
+the twin's own log the estimates stay within 0.6 standard errors of the truth, as with 0.05 N. The stick-slip law is
+chosen over the ``smooth`` (Brown-McPhee) form because the smooth law has no true sticking:
+under the sub-static forces that hold the piston still between the random levels it creeps,
+and over a minute the creep biases C_v and the friction against data that stick. The step
+matters for friction: the Moreau law's sticking impulse M v / h scales with h, so the model
+must step as the data's source does (h = 5 ms biased F_coulomb by +20 % to +56 % on a twin
+log made at 2 ms).
 
 Measurements: position (weight 1 / encoder resolution) and, when the log has them, both chamber
 pressures (weight 1 / ``pressure_sigma``). From position alone the friction forces barely
@@ -43,12 +50,13 @@ from msplab.identification.fitting import (
     identifiability_warnings,
     residual_stats,
     shooting_fit,
+    simulate_steps,
     solver_problems,
 )
 from msplab.identification.logs import Log, excitation_warnings
 from msplab.models.actuator import equilibrium_pressures
 from msplab.models.parameters import Parameters
-from msplab.twin import ENCODER_STEP, actuator_sample
+from msplab.twin import ENCODER_STEP, actuator_step
 
 FREE = ("Cv", "F_static", "F_coulomb", "beta", "mass")
 """Estimated actuator parameters by default, in the order of ``theta``."""
@@ -64,38 +72,33 @@ BOUNDS = {
 """Bounds of every parameter the fit can estimate (SI; V for the valve)."""
 SCALE_FLOOR = {"u_null": 0.1, "u_edge": 0.1, "u_overlap": 0.1, "F_static": 1.0, "F_coulomb": 1.0, "beta": 10.0}
 """Smallest scale (units of the parameter) of a decision variable whose start value is near 0."""
+ROUNDING = 0.5
+"""Width over which the fit's stick-slip friction clamp is rounded, N (the model's ``F_round``)."""
 _Z_SCALE = np.array([1.0, 1.0, 1.0e5, 1.0e5])
 
 
 def step_function(params, substeps: int = 5, free=FREE, scale=None, friction: str = "stick-slip", fit_supply: bool = False) -> ca.Function:
-    """``step(z_old[4], z_new[4], u[2], theta[n]) -> residual[4]`` over one 10 ms sample.
+    """``step(z_old[4], z_new[4], u[2], theta[n]) -> residual[4]`` of one implicit-Euler step
+    (h = 10 ms / ``substeps``) of the twin (:func:`msplab.twin.actuator_step`), as SX.
 
-    The residual is ``z_new`` minus the twin's sample from ``z_old``, in the fit's scaling:
+    The residual is zero on the twin's step, in the fit's scaling:
     ``z = (x [m], xdot [m/s], p_A [bar], p_B [bar])``, ``u = (u_valve [V], p_supply [bar])``,
     ``theta`` = the ``free`` parameters (ActuatorParameters fields, then ``P_supply`` when
     ``fit_supply``, which replaces ``u[1]``) divided by ``scale`` (default their values in
     ``params``).
     """
     free = tuple(free)
-    sample = actuator_sample(params, free, substeps, friction)
+    residual = actuator_step(params, free, substeps, friction)
     names = free + ((SUPPLY,) if fit_supply else ())
     if scale is None:
         scale = [getattr(params, n) if n != "mass" else params.mass for n in names]
     n = len(names)
-    z_old, z_new, u, th = ca.MX.sym("z_old", 4), ca.MX.sym("z_new", 4), ca.MX.sym("u", 2), ca.MX.sym("theta", n)
+    z_old, z_new, u, th = ca.SX.sym("z_old", 4), ca.SX.sym("z_new", 4), ca.SX.sym("u", 2), ca.SX.sym("theta", n)
     phys = th * ca.DM(list(scale))
     supply = phys[n - 1] if fit_supply else u[1] * 1e5
-    z_next, _ = sample(z_old * ca.DM(_Z_SCALE), ca.vertcat(u[0], supply), phys[: len(free)])
-    return ca.Function("nonlinear_step", [z_old, z_new, u, th], [z_new - z_next / ca.DM(_Z_SCALE)])
-
-
-def _simulate(step: ca.Function, z0: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """States (4, K + 1) from ``z0`` over inputs ``u`` (2, K): ``step`` is explicit in z_new."""
-    z, uu = ca.MX.sym("z", 4), ca.MX.sym("u", 2)
-    th = ca.MX.sym("theta", step.size1_in(3))
-    one = ca.Function("one", [z, uu, th], [-step(z, ca.DM.zeros(4), uu, th)])
-    z_all = one.mapaccum("forward", u.shape[1])(z0, u, ca.repmat(ca.DM(theta), 1, u.shape[1]))
-    return np.hstack([np.asarray(z0, float)[:, None], np.asarray(z_all, float)])
+    z_scale = ca.DM(_Z_SCALE)
+    r = residual(z_new * z_scale, ca.vertcat(z_old * z_scale, u[0], supply, phys[: len(free)]))
+    return ca.Function("nonlinear_step", [z_old, z_new, u, th], [r])
 
 
 def fit_nonlinear(
@@ -112,6 +115,7 @@ def fit_nonlinear(
     fit_mass: bool = True,
     starts: int = 1,
     fit_seconds: float | None = None,
+    rounding: float = ROUNDING,
 ) -> FitReport:
     """Fit C_v, F_static, F_coulomb, beta, mass and the initial pressures to a one-cylinder log.
 
@@ -145,6 +149,9 @@ def fit_nonlinear(
     fit_seconds : float or None
         Fit only the first ``fit_seconds`` (s) of the log, at most the part before the
         validation tail; everything after the fitted window is held out and simulated.
+    rounding : float
+        Rounding of the stick-slip friction clamp, N (module docstring); the returned
+        parameter set carries it as ``F_round``.
     starts : int
         Most starts of a multi-start: the first from ``params``; while a start fails (its solver
         neither converges nor runs out of budget) the next scales C_v and the friction forces
@@ -156,7 +163,9 @@ def fit_nonlinear(
         ``Cv`` (m/V), ``F_static``, ``F_coulomb`` (N), ``beta`` (N s/m), ``mass`` (kg), ``pA0``,
         ``pB0`` (Pa) with standard errors; ``params`` with the estimates in ``actuator``.
     """
-    act = params.actuator
+    if not (np.isfinite(rounding) and rounding > 0):
+        raise ValueError(f"rounding = {rounding!r} N: must be finite and > 0")
+    act = dataclasses.replace(params.actuator, F_round=float(rounding))
     warnings = excitation_warnings(log, min_duration=3.0, stroke=act.stroke)
     N = len(log.t)
     n_fit = int(round(N * (1.0 - validation_fraction)))
@@ -177,12 +186,13 @@ def fit_nonlinear(
     names_theta = free + ((SUPPLY,) if fit_supply else ())
     start_values = np.array([act.mass if n == "mass" else getattr(act, n) for n in names_theta], float)
     scale = np.maximum(np.abs(start_values), [SCALE_FLOOR.get(n, 1e-12) for n in names_theta])
-    step = step_function(act, int(substeps), free, scale, friction, fit_supply)
+    substeps = int(substeps)
+    step = step_function(act, substeps, free, scale, friction, fit_supply)
     has_p = log.p_A is not None and log.p_B is not None
 
     def inputs(a: int, b: int) -> np.ndarray:
-        """Inputs of samples a..b-1, shape (2, b - a): valve (V) and supply (bar)."""
-        return np.vstack([log.u_valve[a:b, 0], ps[a:b] / 1e5])
+        """Inputs of the steps of samples a..b-1, shape (2, substeps (b - a)): valve (V) and supply (bar)."""
+        return np.repeat(np.vstack([log.u_valve[a:b, 0], ps[a:b] / 1e5]), substeps, axis=1)
 
     Y = [y[:n_fit]]
     if has_p:
@@ -199,7 +209,11 @@ def fit_nonlinear(
     else:
         pA0, pB0 = equilibrium_pressures(dataclasses.replace(act, P_supply=float(np.mean(ps))))
         pA, pB = np.full(n_fit, pA0), np.full(n_fit, pB0)
-    z_guess = np.vstack([y[:n_fit], v, pA / 1e5, pB / 1e5])
+    fine = np.arange((n_fit - 1) * substeps + 1) / substeps  # step nodes, in samples
+    samples = np.arange(n_fit)
+    z_guess = np.vstack([np.interp(fine, samples, row) for row in (y[:n_fit], v, pA / 1e5, pB / 1e5)])
+    Y_nodes = np.full((len(Y), len(fine)), np.nan)
+    Y_nodes[:, ::substeps] = Y
     lb = np.array([BOUNDS[n][0] for n in names_theta]) / scale
     ub = np.array([BOUNDS[n][1] for n in names_theta]) / scale
     theta0 = np.clip(start_values / scale, lb, ub)
@@ -217,7 +231,7 @@ def fit_nonlinear(
         if left <= 0:
             break
         trial = shooting_fit(
-            step, inputs(0, n_fit - 1), Y, outputs, sigma, start, (lb, ub), z_guess, z_bounds,
+            step, inputs(0, n_fit - 1), Y_nodes, outputs, sigma, start, (lb, ub), z_guess, z_bounds,
             max_iter=max_iter, budget=left,
         )
         objective = 0.5 * float(np.dot(trial.residual, trial.residual)) if trial.residual.size else np.inf
@@ -233,12 +247,12 @@ def fit_nonlinear(
     names = list(names_theta) + ["x0", "v0", "pA0", "pB0"]
     values = np.concatenate([theta, sol.z[:, 0] * _Z_SCALE])
 
-    x_fit = sol.z[0]
+    x_fit = sol.z[0, ::substeps]
     fit = fit_percent(y[:n_fit], x_fit)
     validation = None
     if n_fit < N - 1:
-        z_val = _simulate(step, sol.z[:, -1], inputs(n_fit - 1, N - 1), sol.theta)
-        validation = fit_percent(y[n_fit:], z_val[0, 1:])
+        z_val = simulate_steps(step, sol.z[:, -1], inputs(n_fit - 1, N - 1), sol.theta)
+        validation = fit_percent(y[n_fit:], z_val[0, substeps::substeps])
     report_names = list(names_theta) + ["pA0", "pB0"]
     keep = [names.index(n) for n in report_names]
     warnings += identifiability_warnings(report_names, values[keep], std[keep])
@@ -273,7 +287,7 @@ def fit_nonlinear(
         status=sol.status,
         problems=solver_problems(sol.status, iterations),
         extra={
-            "substeps": int(substeps), "friction": friction, "valve_dead_band_fitted": bool(valve),
+            "substeps": substeps, "friction": friction, "rounding_N": float(rounding), "valve_dead_band_fitted": bool(valve),
             "supply": "fitted" if fit_supply else ("given" if supply is not None else "logged"),
             "budget_s": float(budget), "starts": tried,
             "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit,
