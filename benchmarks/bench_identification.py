@@ -5,10 +5,17 @@ never runs past its budget). Prints wall times, iterations and whether each targ
 Logs: the twin far from the thesis preset (random control input), and the foreign LuGre rig of
 ``tests/plants.py`` (a random control input through its ramp offsets, as the thesis's 5.2.3).
 
+The machine is shared: each figure is printed with the process time beside the wall time and
+the 1-minute load average at its end (a wall time under a load of 2 is this 2-core machine's
+own; above it, the process time is the figure to compare). The nonlinear fit's earlier form
+(one node per sample, rootfinder inside) is not kept, so there is no baseline ratio here: its
+figures are in ``msplab.identification.nonlinear``'s docstring and the README.
+
 Run: ``.venv/bin/python benchmarks/bench_identification.py``.
 """
 
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -26,10 +33,16 @@ SUBSTEPS = 2
 """Implicit-Euler steps per sample of the nonlinear stage here (the pipeline's option)."""
 
 
+def _timed(fun, *args, **kwargs):
+    """(result, wall s, process s, a line with both and the load average)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fun(*args, **kwargs)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return out, wall, f"{wall:.1f} s wall, {cpu:.1f} s process, load {os.getloadavg()[0]:.1f}"
+
+
 def _auto(name: str, log, prior, stroke: float) -> None:
-    start = time.perf_counter()
-    result = pipeline.identify(log, prior, stroke=stroke, substeps=SUBSTEPS)
-    total = time.perf_counter() - start
+    result, total, timing = _timed(pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS)
     stages = ", ".join(
         f"{r.method} {r.solve_time:.1f} s ({r.iterations} it, validation "
         f"{r.fit_percent_validation if r.fit_percent_validation is not None else float('nan'):.1f} %)"
@@ -39,7 +52,7 @@ def _auto(name: str, log, prior, stroke: float) -> None:
     nl = [r for r in result.stages if r.method == "nonlinear"]
     within = all(r.solve_time <= r.extra["budget_s"] + 5.0 for r in nl)
     budgets = ", ".join(f"budget {r.extra['budget_s']:g} s, status {r.status}" for r in nl)
-    print(f"auto pipeline on {name}: {total:.1f} s total [{stages}]; identified: {result.identified}; "
+    print(f"auto pipeline on {name}: {timing} [{stages}]; identified: {result.identified}; "
           f"target < {AUTO_TARGET:g} s {verdict}; nonlinear stage within its printed budget "
           f"({budgets}): {within}")
 
@@ -51,15 +64,12 @@ def main() -> None:
         a, mass_piston=1.3 * a.mass_piston, F_static=1.5 * a.F_static, F_coulomb=1.5 * a.F_coulomb,
         beta=1.5 * a.beta, P_supply=600000.0))
     plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=1), 1000.0, seed=2)
-    start = time.perf_counter()
-    log = experiments.run(experiments.random_control(60.0, 0.59, 0.78, seed=3), plant)
-    print(f"60 s log on the twin: {time.perf_counter() - start:.2f} s")
+    log, _, timing = _timed(experiments.run, experiments.random_control(60.0, 0.59, 0.78, seed=3), plant)
+    print(f"60 s log on the twin: {timing}")
     for name, fit in (("linear", linearfit.fit_linear), ("nonlinear", nonlinear.fit_nonlinear)):
-        start = time.perf_counter()
-        report = fit(log, thesis)
-        total = time.perf_counter() - start
+        report, _, timing = _timed(fit, log, thesis)
         print(
-            f"{name:>9} fit of 60 s (40 s fitted): {total:.2f} s total, {report.solve_time:.2f} s in IPOPT, "
+            f"{name:>9} fit of 60 s (40 s fitted): {timing}, {report.solve_time:.2f} s in IPOPT, "
             f"{report.iterations} iterations, fit {report.fit_percent:.1f} %, "
             f"validation {report.fit_percent_validation:.1f} %"
         )

@@ -195,7 +195,8 @@ def test_not_a_step_log_says_why():
 
 def test_nonlinear_stops_at_its_time_budget(thesis):
     log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), _plant("small")[0], stroke=1.0)
-    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.5)
+    # Unbounded, this fit converges in 24 iterations and 0.45 s of process time: 0.05 s stops it.
+    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.05)
     assert report.status == OVER_BUDGET and not report.identified
     assert any("Time_Budget_Exceeded" in r for r in report.reasons)
     assert report.solve_time < 30.0
