@@ -19,13 +19,15 @@ Friction is the stick-slip clamp of :mod:`msplab.models.piston`, rounded over
 :data:`ROUNDING` (0.5 N) in the fit instead of the twin's 0.05 N: with every step free, IPOPT
 chatters across the sharper stick/slip corner of a foreign rig's log and does not converge
 (300 iterations on the LuGre rig of ``tests/plants.py``, where 0.5 N converges in 45), and on
-the twin's own log the estimates stay within 0.6 standard errors of the truth, as with 0.05 N. The stick-slip law is
-chosen over the ``smooth`` (Brown-McPhee) form because the smooth law has no true sticking:
-under the sub-static forces that hold the piston still between the random levels it creeps,
-and over a minute the creep biases C_v and the friction against data that stick. The step
-matters for friction: the Moreau law's sticking impulse M v / h scales with h, so the model
-must step as the data's source does (h = 5 ms biased F_coulomb by +20 % to +56 % on a twin
-log made at 2 ms).
+the twin's own log the estimates stay within 0.6 standard errors of the truth, as with 0.05 N.
+The stick-slip law is chosen over the ``smooth`` (Brown-McPhee) form because the smooth law
+has no true sticking: under the sub-static forces that hold the piston still between the
+random levels it creeps, and over a minute the creep biases C_v and the friction against data
+that stick. The step matters for friction: the Moreau law's sticking impulse M v / h scales
+with h, so the model must step as the data's source does (h = 5 ms biased F_coulomb by +20 %
+to +56 % on a twin log made at 2 ms). Longer windows are harder: over the 15 s window of a
+60 s log IPOPT can cycle across stick/slip corners (objective within 0.3 %, constraint
+violation 1e-2) until its budget, which the report then says.
 
 Measurements: position (weight 1 / encoder resolution) and, when the log has them, both chamber
 pressures (weight 1 / ``pressure_sigma``). From position alone the friction forces barely
@@ -287,7 +289,8 @@ def fit_nonlinear(
         status=sol.status,
         problems=solver_problems(sol.status, iterations),
         extra={
-            "substeps": substeps, "friction": friction, "rounding_N": float(rounding), "valve_dead_band_fitted": bool(valve),
+            "substeps": substeps, "friction": friction, "rounding_N": float(rounding),
+            "valve_dead_band_fitted": bool(valve),
             "supply": "fitted" if fit_supply else ("given" if supply is not None else "logged"),
             "budget_s": float(budget), "starts": tried,
             "pressures_used": has_p, "samples_fit": n_fit, "samples_validation": N - n_fit,
