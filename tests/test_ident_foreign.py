@@ -204,8 +204,10 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
-    "on the Stribeck rig the nonlinear fit does not come out identified (seen: budget spent, F_static on its "
-    "500 N bound, supply 9.8 bar against 8.5, held-out validation 92 %)")))])
+    "on the Stribeck rig the nonlinear fit does not converge over its 15 s window: each of 3 starts stops at 300 "
+    "iterations (IPOPT cycles across stick/slip corners), held-out validation 94.0 %, supply 9.31 bar against 8.5 "
+    "(+9.5 %), F_static 164 N inside its 500 N bound; 8 or 10 s windows converge (validation 94-95 %) with the "
+    "supply 7.0 or 4.5 % high")))])
 def test_auto_nonlinear_on_random_log(name, thesis):
     # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
     # mass and load are given (what a user knows), valve, friction and supply are not.
