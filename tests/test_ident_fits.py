@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from msplab import twin
-from msplab.identification import experiments, linearfit, nonlinear, startup
+from msplab.identification import experiments, fitting, linearfit, nonlinear, startup
 from msplab.identification.load import fit_load_log
 
 
@@ -107,3 +107,25 @@ def test_stalled_objective_stops_the_fit():
     assert stops[:STALL_WINDOW] == [0] * STALL_WINDOW and stops[-1] == 1
     infeasible = _Stall(2, 1)
     assert max(iterate(infeasible, 995.0, 0.01) for _ in range(3 * STALL_WINDOW)) == 0
+
+
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_nonlinear_step_is_the_twins_step(far, substeps):
+    # The fit's lifted step (nonlinear.step_function: one implicit-Euler residual, scaled) is
+    # zero on the twin's own trajectory, which the twin steps with its rootfinder (at one step
+    # per sample its states are the steps' nodes), and the fit's validation run (simulate_steps
+    # on that residual) reproduces the twin's states at every sample.
+    a = dataclasses.replace(far.actuator, F_round=0.5)  # the fit's rounding (nonlinear.ROUNDING)
+    run = twin.single(dataclasses.replace(far, actuator=a), substeps=substeps, compiled=False)
+    u = experiments.random_control(3.0, far.control.V_hi, far.control.V_low, seed=2).u_valve
+    sim = run.simulate(u, 0.6)
+    z = np.column_stack([sim.x[:, 0], sim.xdot[:, 0], sim.p_A[:, 0] / 1e5, sim.p_B[:, 0] / 1e5]).T
+    scale = [a.Cv, a.F_static]
+    step = nonlinear.step_function(a, substeps, ("Cv", "F_static"), scale)
+    inputs = np.vstack([u, np.full(len(u), a.P_supply / 1e5)])
+    theta = np.ones(2)
+    if substeps == 1:
+        r = np.asarray(step.map(len(u))(z[:, :-1], z[:, 1:], inputs, np.tile(theta[:, None], len(u))))
+        assert np.abs(r).max() < 1e-8
+    z_fit = fitting.simulate_steps(step, z[:, 0], np.repeat(inputs, substeps, axis=1), theta)
+    np.testing.assert_allclose(z_fit[:, ::substeps], z, rtol=0, atol=1e-7)
