@@ -244,7 +244,8 @@ def test_not_a_step_log_says_why():
 
 def test_nonlinear_stops_at_its_time_budget(thesis):
     log = experiments.run(experiments.random_valve(6.0, seed=4, hold=(0.2, 1.0), stroke=1.0), _plant("small")[0], stroke=1.0)
-    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.5)
+    # Unbounded, this fit converges in 24 iterations and 0.45 s of process time: 0.05 s stops it.
+    report = nonlinear.fit_nonlinear(log, thesis, substeps=2, budget=0.05)
     assert report.status == OVER_BUDGET and not report.identified
     assert any("Time_Budget_Exceeded" in r for r in report.reasons)
     assert report.solve_time < 30.0
@@ -252,8 +253,10 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
-    "on the Stribeck rig the nonlinear fit does not come out identified (seen: budget spent, F_static on its "
-    "500 N bound, supply 9.8 bar against 8.5, held-out validation 92 %)")))])
+    "on the Stribeck rig the nonlinear fit does not converge over its 15 s window: each of 3 starts stops at 300 "
+    "iterations (IPOPT cycles across stick/slip corners), held-out validation 94.0 %, supply 9.31 bar against 8.5 "
+    "(+9.5 %), F_static 164 N inside its 500 N bound; 8 or 10 s windows converge (validation 94-95 %) with the "
+    "supply 7.0 or 4.5 % high")))])
 def test_auto_nonlinear_on_random_log(name, thesis):
     # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
     # mass and load are given (what a user knows), valve, friction and supply are not.
