@@ -138,16 +138,16 @@ class ObserverModel:
     F : casadi.Function
         ``F(z[n], u) -> dfdz[n, n]``: its Jacobian (CasADi AD).
     h : casadi.Function
-        ``h(z[n]) -> y``: the measured position, m.
+        ``h(z[n]) -> y[m]``: the measurement (the position, m; more where sensors add to it).
     H : casadi.Function
-        ``H(z[n]) -> dhdz[1, n]``.
+        ``H(z[n]) -> dhdz[m, n]``.
     fF, hH : casadi.Function
         ``fF(z, u) -> (z_next, dfdz)`` and ``hH(z) -> (y, dhdz)``: each pair in one call
         (what the filter runs per sample).
     Q : ndarray, shape (n, n)
         Process noise covariance per sample.
-    R : float
-        Measurement variance, m^2.
+    R : float or ndarray, shape (m, m)
+        Measurement variance, m^2 (a covariance matrix for m > 1 measurements).
     """
 
     f: ca.Function
@@ -199,7 +199,7 @@ class _CasadiEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`."""
 
     def __init__(self, model: ObserverModel) -> None:
-        super().__init__(dim_x=model.n, dim_z=1)
+        super().__init__(dim_x=model.n, dim_z=model.h.size1_out(0))
         self._model = model
 
     def predict_x(self, u=0.0) -> None:
@@ -218,6 +218,9 @@ class EKF:
     P0 : array_like, shape (n,)
         Initial variances (diagonal of P). Default: position R, velocity (0.05 m/s)^2,
         acceleration (1 m/s^2)^2, offset (0.3 V)^2.
+    z0 : array_like, shape (n,) or None
+        State the filter starts from (its position replaced by the first measurement);
+        None: zeros (at rest).
 
     Attributes
     ----------
@@ -227,21 +230,23 @@ class EKF:
         Its covariance.
     """
 
-    def __init__(self, model: ObserverModel, P0=None) -> None:
+    def __init__(self, model: ObserverModel, P0=None, z0=None) -> None:
         self.model = model
+        self.z0 = np.zeros(model.n) if z0 is None else np.array(z0, float).reshape(model.n)
+        self._dim_z = model.h.size1_out(0)
         if P0 is None:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
         self._hx_cached = np.zeros((1, 1))
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
-        self._filter.R = np.array([[model.R]])
+        self._filter.R = np.atleast_2d(model.R)
         self.reset()
 
     def reset(self, y0: float | None = None) -> None:
         """Forget the estimate; the next :meth:`step` starts at rest at its measurement."""
         self._started = y0 is not None
-        self._filter.x = np.zeros((self.model.n, 1))
+        self._filter.x = self.z0.reshape(-1, 1).copy()
         if y0 is not None:
             self._filter.x[0, 0] = y0
         self._filter.P = self.P0.copy()
@@ -265,9 +270,10 @@ class EKF:
         return self._filter.P.copy()
 
     def step(self, y: float, u_prev: float) -> np.ndarray:
-        """Predict with the control ``u_prev`` (V) held over the last sample, update with ``y`` (m).
+        """Predict with the control ``u_prev`` (V) held over the last sample, update with ``y`` (m;
+        for a model with more measurements, the vector its ``h`` gives).
 
-        The first call after :meth:`reset` only initialises the position to ``y``.
+        The first call after :meth:`reset` only initialises the position to ``y`` (its first entry).
 
         Returns
         -------
@@ -276,13 +282,14 @@ class EKF:
         """
         # z goes in as shape (1, 1): with shape (1,) filterpy's x + K @ residual broadcasts the
         # state to (n, n) and adds the position innovation to every state
+        y = np.array([[y]]) if self._dim_z == 1 else np.asarray(y, float).reshape(-1, 1)
         if not self._started:
             self._started = True
-            self._filter.x[0, 0] = y
-            self._filter.update(np.array([[y]]), self._Hj, self._hx)
+            self._filter.x[0, 0] = y[0, 0]
+            self._filter.update(y, self._Hj, self._hx)
             return self.z
         self._filter.predict(u=u_prev)
-        self._filter.update(np.array([[y]]), self._Hj, self._hx)
+        self._filter.update(y, self._Hj, self._hx)
         return self.z
 
     def step_function(self) -> ca.Function:
@@ -292,6 +299,8 @@ class EKF:
         CasADi Function for code generation; the tests check it against :meth:`step`.
         """
         m = self.model
+        if self._dim_z != 1:
+            raise ValueError(f"EKF.step_function: the model measures {self._dim_z} values; only the encoder alone (1) is generated")
         n = m.n
         z, u, y = ca.SX.sym("z", n), ca.SX.sym("u"), ca.SX.sym("y")
         P = ca.SX.sym("P", n, n)
