@@ -5,9 +5,11 @@ Model
 The nonlinear actuator of :mod:`msplab.models.actuator` (valve 5.1-5.6 with its dead band,
 chambers 5.12-5.15, piston 5.16 with the *smooth* friction law, which an explicit
 integrator can carry; the twin's stick-slip clamp has a 0.2 ms time constant), on the
-constant supply ``P_supply`` of the parameter set, with a valve-offset state ``d`` (V)
-added to the valve voltage::
+constant supply ``P_supply`` of the parameter set, driven by the control ``u`` (V) through
+the friction function of fig. 5.10 (the offsets ``V_hi``, ``V_low`` the controller uses), with
+a valve-offset state ``d`` (V) added to the valve voltage::
 
+    u_valve = ff(u)                                             (fig. 5.10)
     s = (x, xdot, p_A, p_B),   ds/dt = f(s, u_valve + d)        (the actuator ODE)
     s[k+1] = RK4 over the 10 ms sample of f, ``SUBSTEPS`` steps  (u_valve held)
     d[k+1] = d[k] + w_d[k]                                      (random walk)
@@ -17,8 +19,8 @@ Jacobian by CasADi's AD. ``d`` is the valve's null error as the filter sees it: 
 makes the plant move at a valve voltage where the model would not (offsets, a load, a
 supply other than the model's). Filtering runs through filterpy's
 :class:`~filterpy.kalman.ExtendedKalmanFilter` (:class:`msplab.mpc.observer.EKF`), with the
-valve voltage held over the last sample as the input: the command actually sent, so a
-fallback's or a closed valve's samples are predicted as they were.
+control held over the last sample as the input, as the linear EKF takes it (``u = 0`` is
+the closed valve, 5 V).
 
 Inside the filter the pressures are in units of :data:`PRESSURE_SCALE` (bar), so that the
 covariance is not spread over 20 decades; measurements and :func:`pressures` are in Pa.
@@ -50,7 +52,8 @@ import casadi as ca
 import numpy as np
 
 from msplab.models.actuator import equilibrium_pressures, rhs_expr
-from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters
+from msplab.models.friction_function import valve_expr
+from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters
 from msplab.mpc.observer import EKF, QUANTISATION_VARIANCE, ObserverModel
 
 PRESSURE_SCALE = 1.0e5
@@ -104,8 +107,8 @@ def design_sample(act: ActuatorParameters, dt: float = SAMPLE_TIME, substeps: in
 
 
 def pressure_observer_model(
-    act: ActuatorParameters, tuning: PressureTuning = PressureTuning(), sensors: bool = False,
-    dt: float = SAMPLE_TIME,
+    act: ActuatorParameters, control: ControlParameters, tuning: PressureTuning = PressureTuning(),
+    sensors: bool = False, dt: float = SAMPLE_TIME,
 ) -> ObserverModel:
     """The offset-augmented nonlinear model (module docstring) for ``act``.
 
@@ -113,6 +116,8 @@ def pressure_observer_model(
     ----------
     act : ActuatorParameters
         Design actuator.
+    control : ControlParameters
+        Offsets ``V_hi``, ``V_low`` (V) of the friction function at the input.
     tuning : PressureTuning
     sensors : bool
         Measure the chamber pressures as well as the position: ``y = (x, p_A, p_B)`` (m, bar, bar:
@@ -121,8 +126,8 @@ def pressure_observer_model(
         Sample time, s.
     """
     sample = design_sample(act, dt)
-    z, uv = ca.SX.sym("z", 5), ca.SX.sym("u_valve")
-    z_next = ca.vertcat(sample(z[:4], uv + z[4]), z[4])
+    z, uv = ca.SX.sym("z", 5), ca.SX.sym("u")
+    z_next = ca.vertcat(sample(z[:4], valve_expr(uv, control.V_hi, control.V_low) + z[4]), z[4])
     y = z[[0, 2, 3]] if sensors else z[0]
     dfdz, dhdz = ca.jacobian(z_next, z), ca.jacobian(y, z)
     f = ca.Function("pressure_f", [z, uv], [z_next], ["z", "u"], ["z_next"])
@@ -144,17 +149,18 @@ def pressure_observer_model(
 
 
 def pressure_ekf(
-    act: ActuatorParameters, tuning: PressureTuning = PressureTuning(), sensors: bool = False,
-    pressures0: tuple[float, float] | None = None,
+    act: ActuatorParameters, control: ControlParameters, tuning: PressureTuning = PressureTuning(),
+    sensors: bool = False, pressures0: tuple[float, float] | None = None,
 ) -> EKF:
-    """The pressure EKF of ``act``: :class:`msplab.mpc.observer.EKF` on :func:`pressure_observer_model`.
+    """The pressure EKF of ``act`` driven through ``control``'s friction function:
+    :class:`msplab.mpc.observer.EKF` on :func:`pressure_observer_model`.
 
     It starts at rest at its first measurement with the chamber pressures ``pressures0``
     (Pa; None: :func:`msplab.models.actuator.equilibrium_pressures`, those that hold the load),
     initial standard deviations: position the encoder's, velocity 0.05 m/s, pressures 0.5 bar,
-    offset 0.3 V. Its input is the valve voltage (V) held over the last sample.
+    offset 0.3 V. Its input is the control (V) held over the last sample.
     """
-    model = pressure_observer_model(act, tuning, sensors)
+    model = pressure_observer_model(act, control, tuning, sensors)
     p_A, p_B = equilibrium_pressures(act) if pressures0 is None else pressures0
     z0 = np.array([0.0, 0.0, p_A / PRESSURE_SCALE, p_B / PRESSURE_SCALE, 0.0])
     P0 = [QUANTISATION_VARIANCE + tuning.noise_std**2, 0.05**2, 0.5**2, 0.5**2, 0.3**2]

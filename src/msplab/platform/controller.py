@@ -57,6 +57,7 @@ BUILTIN_CONTROLLERS: dict[str, str] = {
     "slmc": "msplab.platform.slmc:SLMC.from_params",
     "slmc-lag": "msplab.platform.slmc:SLMC.lag_matched",
     "mpc": "msplab.mpc.linear_mpc:LinearMPC.from_params",
+    "nmpc": "msplab.mpc.nonlinear_mpc:NonlinearMPC.from_params",
 }
 """Controller name -> ``"module:attribute"`` of its builder ``builder(params, **options)``."""
 
@@ -157,7 +158,7 @@ def make_controller(name: str, params: Parameters | str | None = None, **options
     ----------
     name : str
         A name from :func:`controller_names`: ``"slmc"``, ``"slmc-lag"`` (phi per cylinder for
-        equal lags), ``"mpc"`` (:mod:`msplab.mpc.linear_mpc`).
+        equal lags), ``"mpc"`` (:mod:`msplab.mpc.linear_mpc`), ``"nmpc"`` (:mod:`msplab.mpc.nonlinear_mpc`).
     params : Parameters, str or None
         A parameter set, a preset name, or None for the ``"thesis"`` preset.
     **options
