@@ -20,8 +20,8 @@ nonlinear actuator: the friction function of fig. 5.10 (its jump at u = 0 smooth
 ``tanh`` over :attr:`NMPCSettings.smoothing` V, so that the problem is differentiable), the
 valve offset ``d`` added to the valve voltage, then one RK4 sample of the actuator ODE with
 the smooth friction law (:func:`msplab.mpc.pressure_observer.design_sample`). ``F`` is one
-CasADi Function of one stage, lifted over the horizon with ``.map(N)``; the NLP is MX over
-that map (never expanded to SX as a whole).
+CasADi Function of one stage (SX), lifted over the horizon with ``.mapaccum(N)`` (CasADi's
+``map`` for a recursion); the NLP is MX over that lift (never expanded to SX as a whole).
 
 Real-time iteration
 -------------------
@@ -132,8 +132,8 @@ class NMPCProblem:
     lbg, ubg : ndarray
     qp_data : casadi.Function
         ``(U_guess[N], p) -> (H, q, A, lba, uba)``: the QP of one SQP step at the guess
-        (the model run from ``s_0`` under ``U_guess``, the stages' Jacobians by AD over
-        ``.map(N)``, the linearised states eliminated); compiled to C where a compiler is found.
+        (the model run from ``s_0`` under ``U_guess`` with the stages' Jacobians by AD, one
+        ``mapaccum(N)``; the linearised states eliminated); compiled to C where a compiler is found.
     qp : casadi.Function
         ``casadi.conic`` over the sparsities of ``H`` and ``A``.
     stage : casadi.Function
@@ -180,20 +180,20 @@ def build_problem(
     lbg, ubg = np.array(lbg, float), np.array(ubg, float)
     lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
     ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
-    rollout = stage.mapaccum("nmpc_rollout", N)
-
     # the NLP: states eliminated by the model run
     w, p = ca.MX.sym("w", N + 1), ca.MX.sym("p", 4 + 1 + N + 1)
     s0, d, r, u_prev = p[:4], p[4], p[5 : 5 + N], p[5 + N]
     U, eps = w[:N], w[N]
-    S = rollout(s0, U.T, ca.repmat(d, 1, N))
+    S = stage.mapaccum("nmpc_rollout", N)(s0, U.T, ca.repmat(d, 1, N))
     cost, g = _cost_and_rows(settings, S[0, :].T, S[1, :].T, U, eps, r, s0[0], u_prev, dt)
     nlp = {"x": w, "p": p, "f": cost, "g": g}
 
     # one SQP step: the stages linearised along the run under the guess, states condensed
     s, u, dd = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d")
     s_next = stage(s, u, dd)
-    jac = ca.Function("nmpc_stage_jac", [s, u, dd], [ca.jacobian(s_next, s), ca.jacobian(s_next, u)])
+    linear_run = ca.Function(  # the stage, its Jacobians by AD, run along the horizon
+        "nmpc_stage_lin", [s, u, dd], [s_next, ca.jacobian(s_next, s), ca.jacobian(s_next, u)]
+    ).mapaccum("nmpc_linear_run", N)
     A_sym, B_sym = ca.SX.sym("A", 4, 4 * N), ca.SX.sym("B", 4, N)
     S_sym, ps = ca.SX.sym("S", 4, N), ca.SX.sym("p", p.numel())
     ws, U_guess = ca.SX.sym("w", N + 1), ca.SX.sym("U_guess", N)
@@ -211,8 +211,7 @@ def build_problem(
         [H, q0, A_l, ca.DM(lbg) - g0, ca.DM(ubg) - g0],
     )
     Ug = ca.MX.sym("U_guess", N)
-    S_run = rollout(s0, Ug.T, ca.repmat(d, 1, N))
-    A_all, B_all = jac.map(N)(ca.horzcat(s0, S_run[:, : N - 1]), Ug.T, ca.repmat(d, 1, N))
+    S_run, A_all, B_all = linear_run(s0, Ug.T, ca.repmat(d, 1, N))
     qp_data = ca.Function(
         "nmpc_qp_data", [Ug, p], condense(S_run, A_all, B_all, Ug, p),
         ["U_guess", "p"], ["H", "q", "A", "lba", "uba"],
@@ -311,10 +310,11 @@ class NonlinearMPC(LinearMPC):
         """One SQP step (the QP at the controls ``U_guess``, (N,) V) for the parameters ``p``:
         ``(w, success)`` with ``w = (U, e)``."""
         P = self.problem
-        H, q, A, lba, uba = P.qp_data(U_guess, p)
+        H, q, A, lba, uba = P.qp_data.call([ca.DM(U_guess), ca.DM(p)])
+        if not (H.is_regular() and A.is_regular() and q.is_regular()):
+            return np.full(P.horizon + 1, math.nan), False  # the model run left its domain (NaN)
         lbx, ubx = self._bounds
-        sol = P.qp(h=H, g=q, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        w = np.asarray(sol["x"], float).ravel()
+        w = P.qp.call([H, q, A, lba, uba, lbx, ubx])[0].full().ravel()  # positional: h g a lba uba lbx ubx
         return w, bool(P.qp.stats()["success"]) and bool(np.all(np.isfinite(w)))
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:

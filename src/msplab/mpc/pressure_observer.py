@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from msplab.compiled import compile_function
 from msplab.models.actuator import equilibrium_pressures, rhs_expr
 from msplab.models.friction_function import valve_expr
 from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters
@@ -70,7 +71,7 @@ _SCALE = np.array([1.0, 1.0, PRESSURE_SCALE, PRESSURE_SCALE])
 class PressureTuning:
     """Noise figures of the pressure EKF (module docstring, "Tuning")."""
 
-    sigma_force: float = 10.0
+    sigma_force: float = 30.0
     """Std of the white force on the piston per sample, N."""
     sigma_pressure: float = 2.0e3
     """Std of the white pressure change of each chamber per sample, Pa."""
@@ -134,7 +135,7 @@ def pressure_observer_model(
     F = ca.Function("pressure_F", [z, uv], [dfdz], ["z", "u"], ["dfdz"])
     h = ca.Function("pressure_h", [z], [y], ["z"], ["y"])
     H = ca.Function("pressure_H", [z], [dhdz], ["z"], ["dhdz"])
-    fF = ca.Function("pressure_fF", [z, uv], [z_next, dfdz], ["z", "u"], ["z_next", "dfdz"])
+    fF = compile_function(ca.Function("pressure_fF", [z, uv], [z_next, dfdz], ["z", "u"], ["z_next", "dfdz"]))
     hH = ca.Function("pressure_hH", [z], [y, dhdz], ["z"], ["y", "dhdz"])
     mass = act.mass
     G = np.zeros((5, 4))
