@@ -254,6 +254,7 @@ class NonlinearMPC(LinearMPC):
         stage = stage_function(actuator, control, settings.smoothing)
         self.problem = build_problem(stage, settings, control.V_hi, control.V_low, actuator.stroke)
         self._bounds = (ca.DM(self.problem.lbx), ca.DM(self.problem.ubx))
+        self._defaults = [ca.DM()] * 5
         self.observer = pressure_ekf(actuator, control, settings.tuning)
         self.fallback = fallback
         self.preview = settings.horizon + 1
@@ -314,7 +315,8 @@ class NonlinearMPC(LinearMPC):
         if not (H.is_regular() and A.is_regular() and q.is_regular()):
             return np.full(P.horizon + 1, math.nan), False  # the model run left its domain (NaN)
         lbx, ubx = self._bounds
-        w = P.qp.call([H, q, A, lba, uba, lbx, ubx])[0].full().ravel()  # positional: h g a lba uba lbx ubx
+        # positional (h, g, a, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, q, p): the plugins start cold
+        w = P.qp.call([H, q, A, lba, uba, lbx, ubx, *self._defaults])[0].full().ravel()
         return w, bool(P.qp.stats()["success"]) and bool(np.all(np.isfinite(w)))
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:
