@@ -10,7 +10,14 @@ any controller in the loop). The same encoder readings then go to
   sample before, as the MPC feeds it;
 - the SLMC's two Tustin stages (:func:`msplab.platform.slmc.derivative_filter` at the
   design set's ``w1`` and ``w2``, run by ``scipy.signal.lfilter`` from rest at the first
-  reading, as :class:`~msplab.platform.slmc.SLMC` starts).
+  reading, as :class:`~msplab.platform.slmc.SLMC` starts);
+- with ``pressure=True``, also the pressure EKF of :mod:`msplab.mpc.pressure_observer` on the
+  design set's nonlinear actuator (the NMPC's tuning, the same control input), observer
+  ``"pressure-ekf"``: its acceleration is the piston law (5.16, smooth friction) at its
+  estimate, and its chamber pressures are scored against the twin's (``pressures``, bar).
+  ``pressure_sensors=True`` gives it the chamber pressures as a log would: the twin's, plus
+  white noise of :attr:`~msplab.mpc.pressure_observer.PressureTuning.pressure_noise`
+  (seed :data:`SENSOR_SEED`).
 
 Truth
 -----
@@ -65,7 +72,9 @@ REPLAY_TOLERANCE = 1.0e-9
 QUANTITIES = {"velocity": ("mm/s", 1e3), "acceleration": ("m/s^2", 1.0)}
 """Estimated quantities: unit of the scores and its factor from SI."""
 OBSERVERS = ("ekf", "slmc")
-"""The compared estimators."""
+"""The estimators always compared; ``"pressure-ekf"`` joins them with ``pressure=True``."""
+SENSOR_SEED = 9
+"""Seed of the synthetic pressure sensors' noise."""
 
 
 class ObserverCompareError(ValueError):
@@ -97,7 +106,7 @@ class ObserverComparison:
     truth : dict
         ``"velocity"`` m/s and ``"acceleration"`` m/s^2, shape (N,) each.
     estimates : dict
-        Per observer (:data:`OBSERVERS`) the same two arrays.
+        Per observer (:data:`OBSERVERS`, and ``"pressure-ekf"``) the same two arrays.
     start : int
         First sample of the metrics window.
     """
@@ -158,6 +167,8 @@ def compare_observers(
     duration: float | None = None,
     tuning: ObserverTuning | None = None,
     progress: bool = False,
+    pressure: bool = False,
+    pressure_sensors: bool = False,
 ) -> ObserverComparison:
     """Run ``scenario`` with ``controller`` on the twin and score both estimators (module docstring).
 
@@ -177,6 +188,10 @@ def compare_observers(
         The EKF's noise figures (None: the MPC's, :class:`MPCSettings`).
     progress : bool
         Progress bar for the closed loop.
+    pressure : bool
+        Also score the pressure EKF (module docstring).
+    pressure_sensors : bool
+        Give the pressure EKF the chamber pressures (module docstring); implies ``pressure``.
 
     Raises
     ------
@@ -211,6 +226,10 @@ def compare_observers(
     z = ekf_estimates(y, u, params, tuning)
     v, a = slmc_chain(y, params)
     estimates = {"ekf": {"velocity": z[:, 1], "acceleration": z[:, 2]}, "slmc": {"velocity": v, "acceleration": a}}
+    extra = {}
+    if pressure or pressure_sensors:
+        zp, extra = _pressure_ekf(y, u, params, replay, pressure_sensors, start)
+        estimates["pressure-ekf"] = zp
     scores = {
         name: {q: asdict(score(est[q], truth[q], start, QUANTITIES[q][1])) for q in QUANTITIES}
         for name, est in estimates.items()
@@ -230,8 +249,40 @@ def compare_observers(
         "ekf_tuning": asdict(tuning),
         "observers": scores,
         "tracking": run.summary["axes"]["x"],
+        **extra,
     }
     return ObserverComparison(summary, loop.t, truth, estimates, start)
+
+
+def _pressure_ekf(y, u, params: Parameters, replay, sensors: bool, start: int) -> tuple[dict, dict]:
+    """The pressure EKF's velocity and acceleration over readings ``y`` with controls ``u``, and
+    the summary entries of its pressures against the replay's (module docstring)."""
+    from msplab.models.piston import piston
+    from msplab.mpc.nonlinear_mpc import NMPCSettings
+    from msplab.mpc.pressure_observer import measurement, pressure_ekf, pressures
+
+    tuning = NMPCSettings().tuning
+    ekf = pressure_ekf(params.actuator, params.control, tuning, sensors)
+    held = np.concatenate([[0.0], u[:-1]])
+    p_true = np.column_stack([replay.p_A[:-1, 0], replay.p_B[:-1, 0]])
+    if sensors:
+        noisy = p_true + np.random.default_rng(SENSOR_SEED).normal(0.0, tuning.pressure_noise, p_true.shape)
+        meas = [measurement(y[k], *noisy[k]) for k in range(y.size)]
+    else:
+        meas = y
+    z = np.array([ekf.step(meas[k], held[k]) for k in range(y.size)])
+    p_est = pressures(z)
+    acc = piston(params.actuator, "smooth").map(y.size)(z[:, 0], z[:, 1], p_est[:, 0], p_est[:, 1])[0]
+    err = (p_est - p_true)[start:] / 1e5
+    extra = {
+        "pressure_sensors": sensors,
+        "pressure_tuning": asdict(tuning),
+        "pressures": {
+            name: {"rms_bar": metrics.rms(err[:, i]), "mean_bar": float(np.mean(err[:, i]))}
+            for i, name in enumerate(("p_A", "p_B"))
+        },
+    }
+    return {"velocity": z[:, 1], "acceleration": np.asarray(acc, float).ravel()}, extra
 
 
 def plot_comparison(result: ObserverComparison, path: str, zoom: float = 3.0) -> None:
@@ -250,7 +301,7 @@ def plot_comparison(result: ObserverComparison, path: str, zoom: float = 3.0) ->
             t = result.t[span]
             ax, ex = axes[2 * row, col], axes[2 * row + 1, col]
             ax.plot(t, result.truth[q][span] * scale, "k", lw=1.2, label="twin (true)")
-            for name in OBSERVERS:
+            for name in scores:
                 est = result.estimates[name][q][span] * scale
                 s = scores[name][q]
                 ax.plot(t, est, lw=0.8, label=f"{name}: lag {s['lag_ms']:.0f} ms")
