@@ -64,7 +64,7 @@ from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, _solver_options
 from msplab.mpc.pressure_observer import PressureTuning, design_sample, pressure_ekf
 from msplab.platform.controller import ControllerError, check_options, cylinder_control
 from msplab.platform.slmc import SLMC
-from msplab.twin import cylinder_actuators
+from msplab.twin import RUNTIME_FIELDS, cylinder_actuators
 
 _NOT_NMPC = ("scheduled", "sigma_u")
 """:class:`MPCSettings` fields of the linear model only (the nonlinear model has its own
@@ -102,26 +102,43 @@ class NMPCSettings(MPCSettings):
         return PressureTuning(self.sigma_force, self.sigma_pressure, self.sigma_d, self.noise_std)
 
 
-def stage_function(act: ActuatorParameters, control: ControlParameters, smoothing: float) -> ca.Function:
-    """``nmpc_stage(s[4], u, d) -> s_next[4]``: one sample of the prediction (module docstring).
+RUNTIME_NAMES = RUNTIME_FIELDS + ("V_hi", "V_low")
+"""Numbers the stage takes as its input ``theta``: the twin's run-time actuator fields
+(:data:`msplab.twin.RUNTIME_FIELDS`) and the friction function's offsets. With them (and the
+stroke band) inputs, one compiled QP-data library serves the three cylinders, every supply,
+mass, friction and dead band, and any stroke margin; geometry and gas stay baked in."""
 
-    ``s = (x m, xdot m/s, p_A bar, p_B bar)``, ``u`` the control (V), ``d`` the valve offset (V).
+
+def stage_function(act: ActuatorParameters, smoothing: float) -> ca.Function:
+    """``nmpc_stage(s[4], u, d, theta) -> s_next[4]``: one sample of the prediction (module docstring).
+
+    ``s = (x m, xdot m/s, p_A bar, p_B bar)``, ``u`` the control (V), ``d`` the valve offset
+    (V), ``theta`` the values of :data:`RUNTIME_NAMES` (:func:`stage_theta`).
     """
-    sample = design_sample(act)
+    sample = design_sample(act, free=RUNTIME_FIELDS)
     s, u, d = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d")
+    theta = ca.SX.sym("theta", len(RUNTIME_NAMES))
+    V_hi, V_low = theta[-2], theta[-1]
 
     def step(v):
         return 0.5 * (1.0 + ca.tanh(v / smoothing))
 
-    u_valve = 5.0 + u + control.V_hi * step(u) - control.V_low * step(-u) + d
-    return ca.Function("nmpc_stage", [s, u, d], [sample(s, u_valve)], ["s", "u", "d"], ["s_next"])
+    u_valve = 5.0 + u + V_hi * step(u) - V_low * step(-u) + d
+    return ca.Function("nmpc_stage", [s, u, d, theta], [sample(s, u_valve, theta[:-2])],
+                       ["s", "u", "d", "theta"], ["s_next"])
+
+
+def stage_theta(act: ActuatorParameters, control: ControlParameters) -> np.ndarray:
+    """The stage's ``theta``: :data:`RUNTIME_NAMES` of ``act`` and ``control``."""
+    return np.array([float(getattr(act, name)) for name in RUNTIME_FIELDS] + [control.V_hi, control.V_low])
 
 
 @dataclass(frozen=True)
 class NMPCProblem:
     """The NLP of the module docstring and its RTI QP, for one model and settings.
 
-    Variables ``w = (U [N], e)``; parameters ``p = (s_0[4], d, r_1..r_N, u_prev)``.
+    Variables ``w = (U [N], e)``; parameters ``p = (s_0[4], d, r_1..r_N, u_prev, theta, lo, hi)``
+    with ``theta`` the stage's (:func:`stage_theta`) and ``lo, hi`` the stroke band (m).
 
     Attributes
     ----------
@@ -152,47 +169,50 @@ class NMPCProblem:
     horizon: int
 
 
-def _cost_and_rows(settings: MPCSettings, x, v, U, eps, r, x_now, u_prev, dt: float):
-    """The cost and the constraint rows (rate if finite, stroke low, stroke high) of the module
-    docstring for predicted positions ``x`` and velocities ``v`` (N each), any CasADi type."""
+def _cost_and_rows(settings: MPCSettings, x, v, U, eps, p, dt: float):
+    """The cost and the constraint rows (rate if finite, stroke low, stroke high; the band's
+    bounds moved into the rows) of the module docstring for predicted positions ``x`` and
+    velocities ``v`` (N each) and the parameters ``p``, any CasADi type."""
     N = settings.horizon
-    ref = ca.vertcat(x_now, r)  # ref[k], k = 0..N: "now" is the estimate's position
+    s0, r, u_prev, lo, hi = p[:4], p[5 : 5 + N], p[5 + N], p[-2], p[-1]
+    ref = ca.vertcat(s0[0], r)  # ref[k], k = 0..N: "now" is the estimate's position
     rdot = ca.vertcat((ref[2:] - ref[: N - 1]) / (2 * dt), (ref[N] - ref[N - 1]) / dt)
     du = U - ca.vertcat(u_prev, U[: N - 1])
     cost = (settings.q_position * ca.sumsqr(x - r) + settings.q_velocity * ca.sumsqr(v - rdot)
             + settings.r_rate * ca.sumsqr(du) + settings.r_input * ca.sumsqr(U)
             + settings.slack_linear * eps + settings.slack_quadratic * eps**2)
-    rows = ([du] if math.isfinite(settings.rate_limit) else []) + [x + eps, x - eps]
+    rows = ([du] if math.isfinite(settings.rate_limit) else []) + [x + eps - lo, x - eps - hi]
     return cost, ca.vertcat(*rows)
 
 
-def build_problem(
-    stage: ca.Function, settings: MPCSettings, V_hi: float, V_low: float, stroke: float, dt: float = SAMPLE_TIME,
-) -> NMPCProblem:
-    """The NLP and the RTI QP of the module docstring for the prediction ``stage``."""
+def build_problem(stage: ca.Function, settings: MPCSettings, V_hi: float, V_low: float, dt: float = SAMPLE_TIME) -> NMPCProblem:
+    """The NLP and the RTI QP of the module docstring for the prediction ``stage``, with the
+    control bounds of the offsets ``V_hi``, ``V_low`` (V)."""
     N = settings.horizon
+    n_theta = stage.size1_in(3)
     lbg, ubg = [], []
     if math.isfinite(settings.rate_limit):
         lbg += [-settings.rate_limit] * N
         ubg += [settings.rate_limit] * N
-    lbg += [settings.stroke_margin] * N + [-math.inf] * N
-    ubg += [math.inf] * N + [stroke - settings.stroke_margin] * N
+    lbg += [0.0] * N + [-math.inf] * N
+    ubg += [math.inf] * N + [0.0] * N
     lbg, ubg = np.array(lbg, float), np.array(ubg, float)
     lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
     ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
     # the NLP: states eliminated by the model run
-    w, p = ca.MX.sym("w", N + 1), ca.MX.sym("p", 4 + 1 + N + 1)
-    s0, d, r, u_prev = p[:4], p[4], p[5 : 5 + N], p[5 + N]
+    w, p = ca.MX.sym("w", N + 1), ca.MX.sym("p", 4 + 1 + N + 1 + n_theta + 2)
+    s0, d, theta = p[:4], p[4], p[6 + N : 6 + N + n_theta]
     U, eps = w[:N], w[N]
-    S = stage.mapaccum("nmpc_rollout", N)(s0, U.T, ca.repmat(d, 1, N))
-    cost, g = _cost_and_rows(settings, S[0, :].T, S[1, :].T, U, eps, r, s0[0], u_prev, dt)
+    lifted = (ca.repmat(d, 1, N), ca.repmat(theta, 1, N))
+    S = stage.mapaccum("nmpc_rollout", N)(s0, U.T, *lifted)
+    cost, g = _cost_and_rows(settings, S[0, :].T, S[1, :].T, U, eps, p, dt)
     nlp = {"x": w, "p": p, "f": cost, "g": g}
 
     # one SQP step: the stages linearised along the run under the guess, states condensed
-    s, u, dd = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d")
-    s_next = stage(s, u, dd)
+    s, u, dd, th = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d"), ca.SX.sym("theta", n_theta)
+    s_next = stage(s, u, dd, th)
     linear_run = ca.Function(  # the stage, its Jacobians by AD, run along the horizon
-        "nmpc_stage_lin", [s, u, dd], [s_next, ca.jacobian(s_next, s), ca.jacobian(s_next, u)]
+        "nmpc_stage_lin", [s, u, dd, th], [s_next, ca.jacobian(s_next, s), ca.jacobian(s_next, u)]
     ).mapaccum("nmpc_linear_run", N)
     A_sym, B_sym = ca.SX.sym("A", 4, 4 * N), ca.SX.sym("B", 4, N)
     S_sym, ps = ca.SX.sym("S", 4, N), ca.SX.sym("p", p.numel())
@@ -202,7 +222,7 @@ def build_problem(
         dz = ca.mtimes(A_sym[:, 4 * j : 4 * j + 4], dz) + B_sym[:, j] * (ws[j] - U_guess[j])
         states.append(S_sym[:, j] + dz)
     Z = ca.horzcat(*states)
-    cost_l, g_l = _cost_and_rows(settings, Z[0, :].T, Z[1, :].T, ws[:N], ws[N], ps[5 : 5 + N], ps[0], ps[5 + N], dt)
+    cost_l, g_l = _cost_and_rows(settings, Z[0, :].T, Z[1, :].T, ws[:N], ws[N], ps, dt)
     H, grad = ca.hessian(cost_l, ws)
     A_l = ca.jacobian(g_l, ws)
     q0, g0 = (ca.substitute(e, ws, ca.DM.zeros(N + 1)) for e in (grad, g_l))
@@ -211,7 +231,7 @@ def build_problem(
         [H, q0, A_l, ca.DM(lbg) - g0, ca.DM(ubg) - g0],
     )
     Ug = ca.MX.sym("U_guess", N)
-    S_run, A_all, B_all = linear_run(s0, Ug.T, ca.repmat(d, 1, N))
+    S_run, A_all, B_all = linear_run(s0, Ug.T, *lifted)
     qp_data = ca.Function(
         "nmpc_qp_data", [Ug, p], condense(S_run, A_all, B_all, Ug, p),
         ["U_guess", "p"], ["H", "q", "A", "lba", "uba"],
@@ -251,8 +271,10 @@ class NonlinearMPC(LinearMPC):
         self.settings = settings
         self.control = control
         self.stroke = actuator.stroke
-        stage = stage_function(actuator, control, settings.smoothing)
-        self.problem = build_problem(stage, settings, control.V_hi, control.V_low, actuator.stroke)
+        self.problem = build_problem(stage_function(actuator, settings.smoothing), settings, control.V_hi, control.V_low)
+        self._constants = np.append(
+            stage_theta(actuator, control), [settings.stroke_margin, actuator.stroke - settings.stroke_margin]
+        )
         self._bounds = (ca.DM(self.problem.lbx), ca.DM(self.problem.ubx))
         self._defaults = [ca.DM()] * 5
         self.observer = pressure_ekf(actuator, control, settings.tuning)
@@ -303,9 +325,10 @@ class NonlinearMPC(LinearMPC):
         return super().step(t, y, r)
 
     def parameters(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> np.ndarray:
-        """The NLP's parameter vector ``p`` for estimate ``z`` (5,), preview ``r`` (N + 1,) m, ``u_prev`` V."""
+        """The NLP's parameter vector ``p`` for estimate ``z`` (5,), preview ``r`` (N + 1,) m, ``u_prev`` V
+        (and the controller's constants: the stage's ``theta``, the stroke band)."""
         N = self.problem.horizon
-        return np.concatenate([z[:5], r[1 : N + 1], [u_prev]])
+        return np.concatenate([z[:5], r[1 : N + 1], [u_prev], self._constants])
 
     def rti(self, U_guess: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool]:
         """One SQP step (the QP at the controls ``U_guess``, (N,) V) for the parameters ``p``:

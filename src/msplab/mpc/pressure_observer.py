@@ -91,20 +91,24 @@ class PressureTuning:
             raise ValueError("PressureTuning.pressure_noise = 0: a pressure sensor without noise makes R singular")
 
 
-def design_sample(act: ActuatorParameters, dt: float = SAMPLE_TIME, substeps: int = SUBSTEPS) -> ca.Function:
-    """``sample(s[4], u_valve) -> s_next[4]``: one sample of the actuator ODE with the smooth
-    friction law (module docstring), RK4 by ``casadi.integrator``, expanded to SX.
+def design_sample(
+    act: ActuatorParameters, dt: float = SAMPLE_TIME, substeps: int = SUBSTEPS, free: tuple[str, ...] = (),
+) -> ca.Function:
+    """``sample(s[4], u_valve, theta) -> s_next[4]``: one sample of the actuator ODE with the
+    smooth friction law (module docstring), RK4 by ``casadi.integrator``, expanded to SX.
 
     ``s = (x m, xdot m/s, p_A bar, p_B bar)`` (pressures over :data:`PRESSURE_SCALE`);
-    ``u_valve`` (V) is held over the sample.
+    ``u_valve`` (V) is held over the sample; ``theta`` the values of the ``free`` fields of
+    ``act`` (:meth:`ActuatorParameters.symbolic`; empty by default: every number baked in).
     """
-    p, _ = act.symbolic()
+    p, theta = act.symbolic(free)
     s, uv = ca.SX.sym("s", 4), ca.SX.sym("u_valve")
     scale = ca.DM(_SCALE)
-    ds = rhs_expr(s * scale, uv, act.P_supply, p, "smooth")[0] / scale
-    rk = ca.integrator("actuator_rk4", "rk", {"x": s, "p": uv, "ode": ds}, 0.0, dt,
+    ds = rhs_expr(s * scale, uv, p.P_supply, p, "smooth")[0] / scale
+    rk = ca.integrator("actuator_rk4", "rk", {"x": s, "p": ca.vertcat(uv, theta), "ode": ds}, 0.0, dt,
                        {"number_of_finite_elements": substeps, "simplify": True})
-    return ca.Function("design_sample", [s, uv], [rk(x0=s, p=uv)["xf"]], ["s", "u_valve"], ["s_next"]).expand()
+    s_next = rk(x0=s, p=ca.vertcat(uv, theta))["xf"]
+    return ca.Function("design_sample", [s, uv, theta], [s_next], ["s", "u_valve", "theta"], ["s_next"]).expand()
 
 
 def pressure_observer_model(
@@ -128,7 +132,7 @@ def pressure_observer_model(
     """
     sample = design_sample(act, dt)
     z, uv = ca.SX.sym("z", 5), ca.SX.sym("u")
-    z_next = ca.vertcat(sample(z[:4], valve_expr(uv, control.V_hi, control.V_low) + z[4]), z[4])
+    z_next = ca.vertcat(sample(z[:4], valve_expr(uv, control.V_hi, control.V_low) + z[4], ca.DM(0, 1)), z[4])
     y = z[[0, 2, 3]] if sensors else z[0]
     dfdz, dhdz = ca.jacobian(z_next, z), ca.jacobian(y, z)
     f = ca.Function("pressure_f", [z, uv], [z_next], ["z", "u"], ["z_next"])
