@@ -23,15 +23,17 @@ T = np.arange(400) * 0.01
 SINE = 0.6 + 0.3 * np.sin(1.2 * T)
 
 
-def test_rti_iterated_at_a_fixed_estimate_converges_to_the_ipopt_solution():
+@pytest.mark.parametrize("rate_limit", [math.inf, 0.3])
+def test_rti_iterated_at_a_fixed_estimate_converges_to_the_ipopt_solution(rate_limit):
     """One RTI step is one Gauss-Newton SQP step; repeated at the same estimate it must reach
-    the NLP's optimum, which IPOPT finds on the same NLP (``problem.nlp``). The rate limit
-    binds on part of the horizon, so the active set is not trivial."""
-    ctrl = make_controller("nmpc", "thesis", rate_limit=0.3)
+    the NLP's optimum, which IPOPT (interior point, exact Hessian) finds on the same NLP
+    (``problem.nlp``): from rest at mid-stroke onto a 2 rad/s sine, free and with a rate limit
+    that binds on part of the horizon."""
+    ctrl = make_controller("nmpc", "thesis", rate_limit=rate_limit)
     P = ctrl.problem
     z = ctrl.observer.z0.copy()
-    z[:2], z[4] = (0.6, 0.2), 0.05
-    r = 0.6 + 0.3 * np.sin(2.0 * (np.arange(ctrl.preview) * 0.01 + 0.1))
+    z[0], z[4] = 0.6, 0.05
+    r = 0.6 + 0.3 * np.sin(2.0 * np.arange(ctrl.preview) * 0.01)
     p = ctrl.parameters(z, r, 0.5)
     U = np.full(P.horizon, 0.5)
     first, _ = ctrl.rti(U, p)
@@ -44,9 +46,10 @@ def test_rti_iterated_at_a_fixed_estimate_converges_to_the_ipopt_solution():
     assert ipopt.stats()["success"]
     w_ipopt = np.asarray(sol["x"]).ravel()
     np.testing.assert_allclose(w[: P.horizon], w_ipopt[: P.horizon], atol=1e-6)
-    rate = np.abs(np.diff(np.r_[0.5, w_ipopt[: P.horizon]]))
-    assert 3 <= np.sum(rate > 0.3 - 1e-6) < P.horizon  # some rate rows active, not all
-    assert np.max(np.abs(first[: P.horizon] - w_ipopt[: P.horizon])) > 1e-3  # one step alone is not the optimum
+    assert np.max(np.abs(first[: P.horizon] - w_ipopt[: P.horizon])) > 1e-2  # one step alone is not the optimum
+    if math.isfinite(rate_limit):
+        rate = np.abs(np.diff(np.r_[0.5, w_ipopt[: P.horizon]]))
+        assert 3 <= np.sum(rate > rate_limit - 1e-6) < P.horizon  # some rate rows active, not all
 
 
 def test_nmpc_tracks_sine_12_raw_below_the_slmc_aligned():

@@ -5,8 +5,8 @@ Problem
 Per 10 ms sample, with the estimate ``z = (x, xdot, p_A, p_B, d)`` of
 :mod:`msplab.mpc.pressure_observer` (pressures in bar), the preview ``r[0..N]`` (m) and the
 control ``u_prev`` (V) held over the last sample, the NLP over the controls
-``U = (u_0 .. u_{N-1})`` (V, before the friction function) and the states
-``S = (s_1 .. s_N)`` (multiple shooting) is::
+``U = (u_0 .. u_{N-1})`` (V, before the friction function) and the stroke slack ``e`` (m),
+the states ``s_j`` following from the model run, is::
 
     min  sum_{j=1..N}  q_x (x_j - r_j)^2 + q_v (xdot_j - rdot_j)^2
        + sum_{j=0..N-1} r_du (u_j - u_{j-1})^2 + r_u u_j^2 + w_1 e + w_2 e^2
@@ -25,22 +25,23 @@ CasADi Function of one stage (SX), lifted over the horizon with ``.mapaccum(N)``
 
 Real-time iteration
 -------------------
-One SQP step per sample (Diehl's RTI, Gauss-Newton): the cost is quadratic in ``(S, U, e)``,
-so its Hessian is exact and constant; the dynamics are linearised at a guess ``(S̄, Ū)``
-(the Jacobian by AD through the mapped stage) and the QP in the absolute variables
-
-    min 1/2 w' H w + q' w   s.t.  lbg <= g(w̄) + J (w - w̄) <= ubg,  lbx <= w <= ubx
-
-is solved by ``casadi.conic`` (plugin :attr:`MPCSettings.solver`, daqp by default: on this
-QP it is the fastest of the plugins the linear MPC accepts, ``benchmarks/bench_mpc.py``).
-Its solution is the command and, shifted one sample (the last control repeated, the last
-state predicted with it), the next sample's guess; the gap between that guess's first state
-and the next estimate is carried by the multiple-shooting constraints. When no guess of the
-previous sample exists (the first sample, after a hold of the valve, a fallback) the guess
-is the model run from the estimate with ``u_prev`` held. Iterated at a fixed estimate the
-step converges to the NLP's solution (``tests/test_nmpc.py`` checks it against IPOPT on
+One SQP step per sample (Diehl's RTI, Gauss-Newton): the model is run from the estimate
+under a guess ``Ū`` and linearised along that run (the stages' Jacobians by AD, in the same
+``mapaccum``), the linearised states are eliminated (condensing: the state deviations are
+linear in ``U - Ū``), and the cost, quadratic in those states, gives the QP's exact
+Hessian over ``(U, e)``: N + 1 variables, as the linear MPC's QP. It is solved by
+``casadi.conic`` (plugin :attr:`MPCSettings.solver`, daqp by default: dense, fast at this
+size; the multiple-shooting form with the states as variables has a singular Hessian,
+which daqp refuses). The QP data come from one Function of ``(Ū, p)``, compiled to C
+(:mod:`msplab.compiled`) with every parameter that differs between cylinders, plant presets
+and settings an input (:data:`RUNTIME_NAMES`, the stroke band, the rate limit), so one
+library serves them all. The solution gives the command and, shifted one sample (the last
+control repeated), the next sample's guess. Without a guess from the previous sample (the
+first sample, after a hold of the valve, a fallback) the guess is ``u_prev`` held. A model
+run that leaves its domain (NaN) is a failed solve. Iterated at a fixed estimate the step
+converges to the NLP's solution (``tests/test_nmpc.py`` checks it against IPOPT on
 :attr:`NMPCProblem.nlp`); ``nlpsol`` with IPOPT or fatrop on the same NLP each sample is
-20-100 times slower than the RTI step (``benchmarks/bench_mpc.py``), which is why it is not
+many times slower than the RTI step (``benchmarks/bench_mpc.py``), which is why it is not
 the controller.
 
 Protocol, fallback and reference monitoring are the linear MPC's (:class:`NonlinearMPC`
@@ -144,11 +145,12 @@ class NMPCProblem:
     ----------
     nlp : dict
         ``x``, ``p``, ``f``, ``g`` (MX) of the NLP with the states eliminated by the model
-        run, as ``casadi.nlpsol`` takes them (rows of ``g``: rate if finite, then stroke).
+        run, as ``casadi.nlpsol`` takes them (rows of ``g``: rate, stroke low, stroke high).
     lbx, ubx : ndarray, shape (N + 1,)
     lbg, ubg : ndarray
     qp_data : casadi.Function
-        ``(U_guess[N], p) -> (H, q, A, lba, uba)``: the QP of one SQP step at the guess
+        ``(U_guess[N], p) -> (H, q, A, shift)``: the QP of one SQP step at the guess, its row
+        bounds ``lbg + shift``, ``ubg + shift``
         (the model run from ``s_0`` under ``U_guess`` with the stages' Jacobians by AD, one
         ``mapaccum(N)``; the linearised states eliminated); compiled to C where a compiler is found.
     qp : casadi.Function
@@ -170,8 +172,9 @@ class NMPCProblem:
 
 
 def _cost_and_rows(settings: MPCSettings, x, v, U, eps, p, dt: float):
-    """The cost and the constraint rows (rate if finite, stroke low, stroke high; the band's
-    bounds moved into the rows) of the module docstring for predicted positions ``x`` and
+    """The cost and the constraint rows (rate, stroke low, stroke high; the band's bounds
+    moved into the rows, the rate's left to the bounds, infinite without a limit: one
+    compiled library for every limit) of the module docstring for predicted positions ``x`` and
     velocities ``v`` (N each) and the parameters ``p``, any CasADi type."""
     N = settings.horizon
     s0, r, u_prev, lo, hi = p[:4], p[5 : 5 + N], p[5 + N], p[-2], p[-1]
@@ -181,8 +184,7 @@ def _cost_and_rows(settings: MPCSettings, x, v, U, eps, p, dt: float):
     cost = (settings.q_position * ca.sumsqr(x - r) + settings.q_velocity * ca.sumsqr(v - rdot)
             + settings.r_rate * ca.sumsqr(du) + settings.r_input * ca.sumsqr(U)
             + settings.slack_linear * eps + settings.slack_quadratic * eps**2)
-    rows = ([du] if math.isfinite(settings.rate_limit) else []) + [x + eps - lo, x - eps - hi]
-    return cost, ca.vertcat(*rows)
+    return cost, ca.vertcat(du, x + eps - lo, x - eps - hi)
 
 
 def build_problem(stage: ca.Function, settings: MPCSettings, V_hi: float, V_low: float, dt: float = SAMPLE_TIME) -> NMPCProblem:
@@ -190,13 +192,8 @@ def build_problem(stage: ca.Function, settings: MPCSettings, V_hi: float, V_low:
     control bounds of the offsets ``V_hi``, ``V_low`` (V)."""
     N = settings.horizon
     n_theta = stage.size1_in(3)
-    lbg, ubg = [], []
-    if math.isfinite(settings.rate_limit):
-        lbg += [-settings.rate_limit] * N
-        ubg += [settings.rate_limit] * N
-    lbg += [0.0] * N + [-math.inf] * N
-    ubg += [math.inf] * N + [0.0] * N
-    lbg, ubg = np.array(lbg, float), np.array(ubg, float)
+    lbg = np.concatenate([np.full(N, -settings.rate_limit), np.zeros(N), np.full(N, -math.inf)])
+    ubg = np.concatenate([np.full(N, settings.rate_limit), np.full(N, math.inf), np.zeros(N)])
     lbx = np.append(np.full(N, -(5.0 - V_low)), 0.0)
     ubx = np.append(np.full(N, 5.0 - V_hi), math.inf)
     # the NLP: states eliminated by the model run
@@ -226,15 +223,11 @@ def build_problem(stage: ca.Function, settings: MPCSettings, V_hi: float, V_low:
     H, grad = ca.hessian(cost_l, ws)
     A_l = ca.jacobian(g_l, ws)
     q0, g0 = (ca.substitute(e, ws, ca.DM.zeros(N + 1)) for e in (grad, g_l))
-    condense = ca.Function(
-        "nmpc_condense", [S_sym, A_sym, B_sym, U_guess, ps],
-        [H, q0, A_l, ca.DM(lbg) - g0, ca.DM(ubg) - g0],
-    )
+    condense = ca.Function("nmpc_condense", [S_sym, A_sym, B_sym, U_guess, ps], [H, q0, A_l, -g0])
     Ug = ca.MX.sym("U_guess", N)
     S_run, A_all, B_all = linear_run(s0, Ug.T, *lifted)
     qp_data = ca.Function(
-        "nmpc_qp_data", [Ug, p], condense(S_run, A_all, B_all, Ug, p),
-        ["U_guess", "p"], ["H", "q", "A", "lba", "uba"],
+        "nmpc_qp_data", [Ug, p], condense(S_run, A_all, B_all, Ug, p), ["U_guess", "p"], ["H", "q", "A", "shift"]
     )
     qp = ca.conic("nmpc_qp", settings.solver, {"h": H.sparsity(), "a": A_l.sparsity()}, _solver_options(settings))
     return NMPCProblem(nlp, lbx, ubx, lbg, ubg, compile_function(qp_data), qp, stage, N)
@@ -275,7 +268,7 @@ class NonlinearMPC(LinearMPC):
         self._constants = np.append(
             stage_theta(actuator, control), [settings.stroke_margin, actuator.stroke - settings.stroke_margin]
         )
-        self._bounds = (ca.DM(self.problem.lbx), ca.DM(self.problem.ubx))
+        self._bounds = tuple(ca.DM(b) for b in (self.problem.lbx, self.problem.ubx, self.problem.lbg, self.problem.ubg))
         self._defaults = [ca.DM()] * 5
         self.observer = pressure_ekf(actuator, control, settings.tuning)
         self.fallback = fallback
@@ -334,12 +327,12 @@ class NonlinearMPC(LinearMPC):
         """One SQP step (the QP at the controls ``U_guess``, (N,) V) for the parameters ``p``:
         ``(w, success)`` with ``w = (U, e)``."""
         P = self.problem
-        H, q, A, lba, uba = P.qp_data.call([ca.DM(U_guess), ca.DM(p)])
+        H, q, A, shift = P.qp_data.call([ca.DM(U_guess), ca.DM(p)])
         if not (H.is_regular() and A.is_regular() and q.is_regular()):
             return np.full(P.horizon + 1, math.nan), False  # the model run left its domain (NaN)
-        lbx, ubx = self._bounds
+        lbx, ubx, lbg, ubg = self._bounds
         # positional (h, g, a, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, q, p): the plugins start cold
-        w = P.qp.call([H, q, A, lba, uba, lbx, ubx, *self._defaults])[0].full().ravel()
+        w = P.qp.call([H, q, A, lbg + shift, ubg + shift, lbx, ubx, *self._defaults])[0].full().ravel()
         return w, bool(P.qp.stats()["success"]) and bool(np.all(np.isfinite(w)))
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:
