@@ -23,7 +23,15 @@
     with its default 5 ms solve deadline, so on a loaded machine late solves fall back to
     the SLMC; their count is printed.
 
-Run: ``.venv/bin/python benchmarks/bench_mpc.py [--duration S] [--loop-duration S]``.
+(d) The NMPC (:mod:`msplab.mpc.nonlinear_mpc`) on the same closed loop: its whole ``step``
+    (pressure EKF, SLMC fallback, one RTI step) and the RTI solve alone, median and 99th
+    percentile, beside the linear MPC's step of (a); the pressure EKF's step; and, on the
+    first recorded NMPC problems, ``nlpsol`` with IPOPT and with fatrop on the same NLP
+    (``NonlinearMPC.problem.nlp``, cold from the previous control) against one RTI step.
+(e) 600 s of ``sine-1.2`` closed loop with NMPC + pressure EKF: real-time factor beside
+    (c)'s SLMC and MPC.
+
+Run: ``.venv/bin/python benchmarks/bench_mpc.py [--duration S] [--loop-duration S] [--no-nmpc]``.
 The machine is shared: the load average is printed beside the figures, and the targets
 are judged on the ratios measured in this one run.
 """
@@ -166,11 +174,74 @@ def loop_speed(controller: str, duration: float) -> tuple[float, dict]:
     return duration / (time.perf_counter() - start), result.summary["fallbacks"]
 
 
+def nmpc_figures(duration: float, loop_duration: float, mpc_step: tuple[float, float], slmc_rtf: float, mpc_rtf: float,
+                 n_nlp: int = 5) -> None:
+    """Print (d) and (e) of the module docstring."""
+    from msplab import twin
+    from msplab.platform.controller import make_controller
+
+    ctrl = make_controller("nmpc", "thesis")
+    plant = twin.single("thesis")
+    ref = 0.6 + 0.3 * np.sin(1.2 * np.arange(int(round(duration / SAMPLE_TIME)) + ctrl.preview) * SAMPLE_TIME)
+    problems, solve = [], ctrl.solve
+
+    def recording_solve(z, r, u_prev):
+        problems.append(ctrl.parameters(z, r, u_prev))
+        return solve(z, r, u_prev)
+
+    ctrl.solve = recording_solve
+    plant.reset(0.6)
+    y = float(plant.measure(np.array([0.6]))[0])
+    step_t = []
+    for k in range(ref.size - ctrl.preview):
+        start = time.perf_counter()
+        u = ctrl.step(k * SAMPLE_TIME, y, ref[k : k + ctrl.preview])
+        step_t.append(time.perf_counter() - start)
+        y = float(plant.step([u])[0])
+    step, rti = _stats(step_t[1:]), _stats(ctrl.solve_times)
+    print(f"(d) NMPC on sine-1.2, {len(step_t)} samples, horizon {ctrl.settings.horizon} (fallbacks {dict(ctrl.fallbacks) or 'none'}):")
+    print(f"    NonlinearMPC.step:             median {step[0]:9.1f} us   p99 {step[1]:9.1f} us   "
+          f"({step[0] / mpc_step[0]:.1f} x the LinearMPC.step of (a))")
+    print(f"    its RTI solve (QP data + daqp): median {rti[0]:8.1f} us   p99 {rti[1]:9.1f} us")
+    ekf = make_controller("nmpc", "thesis").observer
+    ekf.step(0.6, 0.0)
+    ekf_t = []
+    for k in range(1, 300):
+        start = time.perf_counter()
+        ekf.step(0.6 + 0.001 * math.sin(0.05 * k), 0.2 * math.sin(0.03 * k))
+        ekf_t.append(time.perf_counter() - start)
+    emed, ep99 = _stats(ekf_t)
+    print(f"    pressure EKF step (filterpy + compiled RK4 model): median {emed:7.1f} us   p99 {ep99:7.1f} us")
+    P = ctrl.problem
+    for plugin, opts in (("ipopt", {"ipopt.print_level": 0, "ipopt.sb": "yes"}), ("fatrop", {"fatrop.print_level": 0})):
+        try:
+            with c_stdout_silenced():
+                solver = ca.nlpsol("nmpc_" + plugin, plugin, P.nlp, {"print_time": False, **opts})
+                times = []
+                for p in problems[1 : 1 + n_nlp]:
+                    x0 = np.append(np.full(P.horizon, p[5 + P.horizon]), 0.0)
+                    start = time.perf_counter()
+                    sol = solver(x0=x0, p=p, lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
+                    times.append(time.perf_counter() - start)
+        except RuntimeError as err:
+            print(f"    nlpsol {plugin}: NOT measured ({str(err).splitlines()[-1]})")
+            continue
+        med = _stats(times)[0]
+        print(f"    nlpsol {plugin:<6} on the same NLP, {len(times)} problems: median {med:9.1f} us "
+              f"({med / rti[0]:.0f} x one RTI step)")
+    start = time.perf_counter()
+    result = run_scenario("sine-1.2", "nmpc", duration=loop_duration)
+    rtf = loop_duration / (time.perf_counter() - start)
+    print(f"(e) {loop_duration:g} s sine-1.2 on the twin: NMPC+pressure EKF {rtf:6.1f}x real time "
+          f"(SLMC {slmc_rtf:.1f}x, MPC {mpc_rtf:.1f}x in (c)); fallbacks {result.summary['fallbacks'] or 'none'}")
+
+
 def main() -> None:
     """Print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=5.0, help="recorded closed loop for (a), (b), s (default 5)")
     parser.add_argument("--loop-duration", type=float, default=600.0, help="closed loop of (c), s (default 600)")
+    parser.add_argument("--no-nmpc", action="store_true", help="skip (d) and (e), the NMPC")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
 
@@ -209,6 +280,8 @@ def main() -> None:
     print(f"(c) {args.loop_duration:g} s sine-1.2 on the twin: SLMC {slmc:6.1f}x real time (baseline), "
           f"MPC+EKF {mpc:6.1f}x real time (target >= 20x: {_verdict(mpc >= 20)}); MPC/SLMC speed {mpc / slmc:.2f}; "
           f"MPC fallbacks {fallbacks or 'none'}")
+    if not args.no_nmpc:
+        nmpc_figures(args.duration, args.loop_duration, ours, slmc, mpc)
     print(f"load average at end {os.getloadavg()[0]:.1f}")
 
 

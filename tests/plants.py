@@ -276,3 +276,17 @@ def user_prior(spec: ForeignSpec, params):
         F_load=spec.load,
     )
     return dataclasses.replace(params, actuator=act)
+
+
+def nonlinear_design(spec: ForeignSpec, identified, prior):
+    """The nonlinear model msplab can build from its identification ``identified`` of a rig:
+    :func:`msplab.identification.pipeline.nonlinear_start` (C_v scaled by the identified K_v,
+    the dead band from the identified offsets, the prior's friction and gas laws) with the
+    rig's supply pressure, which a user reads off the regulator."""
+    import dataclasses
+
+    from msplab.identification.pipeline import nonlinear_start
+
+    lin = identified.linear
+    design = nonlinear_start(identified, prior, {"Kv": lin.Kv, "V_hi": lin.V_hi, "V_low": lin.V_low})
+    return dataclasses.replace(design, actuator=dataclasses.replace(design.actuator, P_supply=spec.supply))

@@ -17,6 +17,7 @@ from msplab import twin
 from msplab.mpc.nonlinear_mpc import stage_theta
 from msplab.platform.controller import ControllerError, make_controller
 from msplab.platform.loop import run
+from msplab.platform.metrics import best_delay, rms
 from msplab.platform.scenarios import run_scenario
 
 T = np.arange(400) * 0.01
@@ -158,3 +159,31 @@ def test_bad_options_name_what_and_where():
     ctrl = make_controller("nmpc")
     with pytest.raises(ControllerError, match=r"preview has 3 samples, needs 26"):
         ctrl.step(0.5, 0.6, np.full(3, 0.6))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", ["small", "heavy"])
+def test_nmpc_on_a_foreign_plant(name, thesis):
+    """The rigs of tests/plants.py, identified by msplab's pipeline (tests/test_compare_foreign.py),
+    the NMPC on the nonlinear model built from that identification (plants.nonlinear_design):
+    a sine of a quarter stroke at 1.2 rad/s. The NMPC's raw RMS is under the SLMC's
+    delay-aligned RMS and lag-free, as the issue asks of the model-based controllers. It is
+    NOT better than the linear MPC here (measured on the small rig: 1.54 mm against 0.79 mm):
+    the nonlinear model's valve, friction and chamber laws are the thesis's, only scaled to
+    the identified K_v and offsets, and they are not the rig's; the linear model was fitted."""
+    import test_compare_foreign as foreign
+
+    import plants
+
+    spec = foreign.SPECS[name]
+    params = foreign._identified(name, thesis)
+    t = np.arange(2000) * 0.01
+    ref = 0.5 * spec.stroke + 0.25 * spec.stroke * np.sin(1.2 * t)
+    out = {}
+    for c, design in (("slmc", params), ("nmpc", plants.nonlinear_design(spec, params, thesis))):
+        ctrl = make_controller(c, design)
+        y = foreign._track(ctrl, spec, ref)
+        fit = best_delay(y, ref, max_delay=1.0, start=300)
+        out[c] = (rms(y[300:] - ref[300:]) * 1e3, fit.rms * 1e3, fit.delay, dict(getattr(ctrl, "fallbacks", {})))
+    assert out["nmpc"][0] < out["slmc"][1] and abs(out["nmpc"][2]) < 0.01, out
+    assert out["nmpc"][3] == {}, out

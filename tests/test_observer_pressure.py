@@ -7,15 +7,12 @@ filter's RK4 nor its smooth friction) and the foreign plant's own RK4 states (IS
 LuGre friction, polytropic chambers, 5 bar) for the estimates.
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 import plants
 from msplab import twin
-from msplab.identification.pipeline import nonlinear_start
 from msplab.models.actuator import actuator, equilibrium_pressures
 from msplab.models.friction_function import to_control
 from msplab.models.parameters import preset
@@ -107,9 +104,8 @@ def foreign_run(thesis):
 
     spec = plants.SMALL
     params = _identified("small", thesis)
-    lin = params.linear
-    design = nonlinear_start(params, thesis, {"Kv": lin.Kv, "V_hi": lin.V_hi, "V_low": lin.V_low})
-    act = dataclasses.replace(design.actuator, P_supply=spec.supply)
+    design = plants.nonlinear_design(spec, params, thesis)
+    act = design.actuator
     plant = plants.ForeignPlant(spec, noise_std=1e-4, seed=5)
     ref = 0.5 * spec.stroke + 0.25 * spec.stroke * np.sin(1.2 * np.arange(1000) * 0.01)
     plant.reset([ref[0]])

@@ -278,18 +278,10 @@ class NonlinearMPC(LinearMPC):
 
     @classmethod
     def from_params(cls, params: Parameters | str | None = None, cylinder: int | None = None, **options: Any) -> "NonlinearMPC":
-        """The NMPC for a parameter set: its actuator (for platform cylinder ``cylinder``, the
-        actuator with that cylinder's Table 7.1 offsets, :func:`msplab.twin.cylinder_actuators`)
-        and the offsets of ``params.control`` or ``params.cylinders[cylinder]``.
-
-        Parameters
-        ----------
-        params : Parameters, str or None
-            Parameter set (None: ``"thesis"``).
-        cylinder : int or None
-            None: the single actuator; 0, 1, 2: platform cylinder 1, 2, 3.
-        **options
-            :class:`NMPCSettings` fields (``horizon=30``, ``deadline=0.005``, ...).
+        """The NMPC for a parameter set, as :meth:`LinearMPC.from_params` (``**options``:
+        :class:`NMPCSettings` fields); its model is ``params.actuator``, for platform cylinder
+        ``cylinder`` that actuator with the cylinder's Table 7.1 offsets
+        (:func:`msplab.twin.cylinder_actuators`).
 
         Raises
         ------

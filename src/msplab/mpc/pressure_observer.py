@@ -45,7 +45,6 @@ Tuning (:class:`PressureTuning`)
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -54,7 +53,9 @@ import numpy as np
 from msplab.compiled import compile_function
 from msplab.models.actuator import equilibrium_pressures, rhs_expr
 from msplab.models.friction_function import valve_expr
-from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters
+from msplab.models.parameters import (
+    SAMPLE_TIME, ActuatorParameters, ControlParameters, require_non_negative, require_positive,
+)
 from msplab.mpc.observer import EKF, QUANTISATION_VARIANCE, ObserverModel
 
 PRESSURE_SCALE = 1.0e5
@@ -83,12 +84,8 @@ class PressureTuning:
     """Std of each pressure sensor's noise, Pa (used with ``sensors=True`` only)."""
 
     def __post_init__(self) -> None:
-        for name in ("sigma_force", "sigma_pressure", "sigma_d", "noise_std", "pressure_noise"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"PressureTuning.{name} = {value!r}: must be a finite number >= 0")
-        if self.pressure_noise == 0.0:
-            raise ValueError("PressureTuning.pressure_noise = 0: a pressure sensor without noise makes R singular")
+        require_non_negative(self, "sigma_force", "sigma_pressure", "sigma_d", "noise_std", error=ValueError)
+        require_positive(self, "pressure_noise", error=ValueError)  # a noiseless sensor makes R singular
 
 
 def design_sample(
