@@ -1,4 +1,4 @@
-"""Model-based control past the thesis: the EKF observer and the linear MPC.
+"""Model-based control past the thesis: the EKF observers, the linear and the nonlinear MPC.
 
 :mod:`msplab.mpc.observer`
     EKF (filterpy) on the offset-augmented linear model, tuned from the encoder's
@@ -6,4 +6,10 @@
 :mod:`msplab.mpc.linear_mpc`
     Linear MPC with reference preview, stroke, input and rate constraints, a QP through
     ``casadi.qpsol``, a deadline and a fallback; registered as ``make_controller("mpc")``.
+:mod:`msplab.mpc.pressure_observer`
+    EKF (filterpy) on the nonlinear actuator: position, velocity, chamber pressures and a
+    valve offset; encoder, plus the chamber pressures where a log has them.
+:mod:`msplab.mpc.nonlinear_mpc`
+    Nonlinear MPC by real-time iteration (one condensed Gauss-Newton QP per sample through
+    ``casadi.conic``) on that model, the linear MPC's protocol; ``make_controller("nmpc")``.
 """
