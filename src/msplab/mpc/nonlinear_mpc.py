@@ -61,7 +61,7 @@ import numpy as np
 
 from msplab.compiled import compile_function
 from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters, Parameters, resolve
-from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, _solver_options
+from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, solver_options
 from msplab.mpc.pressure_observer import PressureTuning, design_sample, pressure_ekf
 from msplab.platform.controller import ControllerError, check_options, cylinder_control
 from msplab.platform.slmc import SLMC
@@ -229,7 +229,7 @@ def build_problem(stage: ca.Function, settings: MPCSettings, V_hi: float, V_low:
     qp_data = ca.Function(
         "nmpc_qp_data", [Ug, p], condense(S_run, A_all, B_all, Ug, p), ["U_guess", "p"], ["H", "q", "A", "shift"]
     )
-    qp = ca.conic("nmpc_qp", settings.solver, {"h": H.sparsity(), "a": A_l.sparsity()}, _solver_options(settings))
+    qp = ca.conic("nmpc_qp", settings.solver, {"h": H.sparsity(), "a": A_l.sparsity()}, solver_options(settings))
     return NMPCProblem(nlp, lbx, ubx, lbg, ubg, compile_function(qp_data), qp, stage, N)
 
 
