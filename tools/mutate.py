@@ -57,6 +57,9 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
     ),
     "twin.py": ("tests/test_twin.py",),
+    # identification/*: fast covering sets (seconds per mutant); the long fits stay in the suite.
+    "identification/logs.py": ("tests/test_ident_logs.py", "tests/test_ident_mutation_logs.py"),
+    "identification/experiments.py": ("tests/test_ident_mutation_experiments.py",),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
