@@ -60,6 +60,8 @@ TARGETS: dict[str, tuple[str, ...]] = {
     # identification/*: fast covering sets (seconds per mutant); the long fits stay in the suite.
     "identification/logs.py": ("tests/test_ident_logs.py", "tests/test_ident_mutation_logs.py"),
     "identification/experiments.py": ("tests/test_ident_mutation_experiments.py",),
+    "identification/realdata.py": ("tests/test_ident_mutation_realdata.py",),
+    "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
