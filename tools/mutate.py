@@ -62,6 +62,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/experiments.py": ("tests/test_ident_mutation_experiments.py",),
     "identification/realdata.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
+    "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }

@@ -1,0 +1,198 @@
+"""The open-loop identifications of 5.2.2 and (5.25) on records whose answers are known by hand.
+
+Ramps: a piston that starts moving at t0 with constant acceleration c has y = c (t - t0)^2 / 2,
+and the centred difference of a quadratic over a window is exactly its velocity at the
+window's centre, so the 2.5 cm/s crossing of :func:`mean_velocity` is at t0 + 0.025 / c, known
+to the ramp's own step (rate x 10 ms). K_v: a plant written here whose velocity is
+K (u_valve - 5 - V_hi) above the offset, so a step of control input u through fig. 5.10 moves at
+K u and K_v = K exactly.
+"""
+
+import numpy as np
+import pytest
+
+from msplab.identification import experiments, openloop
+from msplab.identification.logs import Log, LogError
+from msplab.models.parameters import preset
+
+
+def _ramp_log(offsets, rate=0.1, after=3.0, pause=1.0):
+    """Up (offset > 0) and down (offset < 0) ramps from 5 V at ``rate`` V/s, ``pause`` s at 5 V
+    after each: the piston starts accelerating ``after`` s before the valve is ``|offset|`` V
+    open and reaches 2.5 cm/s exactly then."""
+    t_all, u_all, y_all, y0, t_start = [], [], [], 0.3, 0.0
+    for offset in offsets:
+        sign = np.sign(offset)
+        t = np.arange(int(round((abs(offset) / rate + after + 2.0) / 0.01))) * 0.01
+        t0 = abs(offset) / rate - after
+        c = 0.025 / after
+        u = 5.0 + sign * rate * t
+        y = y0 + sign * 0.5 * c * np.clip(t - t0, 0.0, None) ** 2
+        rest = np.arange(int(pause / 0.01)) * 0.01
+        t_all += [t_start + t, t_start + t[-1] + 0.01 + rest]
+        u_all += [u, np.full(len(rest), 5.0)]
+        y_all += [y, np.full(len(rest), y[-1])]
+        t_start = t_all[-1][-1] + 0.01
+        y0 = y[-1]
+    t, u, y = (np.concatenate(a) for a in (t_all, u_all, y_all))
+    return Log(t=np.arange(len(t)) * 0.01, u_valve=u[:, None], x=y[:, None], source="hand ramps")
+
+
+def test_mean_velocity_is_the_centred_difference():
+    y = 0.2 + 0.03 * np.arange(200) * 0.01
+    v = openloop.mean_velocity(y, window=0.5)
+    # 50 samples: 25 NaN before, 25 after; the slope elsewhere.
+    assert np.all(np.isnan(v[:25])) and np.all(np.isnan(v[175:]))
+    np.testing.assert_allclose(v[25:175], 0.03, rtol=1e-9)
+    v = openloop.mean_velocity(y, window=0.05)  # 5 samples: 2 before, 3 after
+    assert np.all(np.isnan(v[:2])) and np.isfinite(v[2]) and np.isfinite(v[196]) and np.all(np.isnan(v[197:]))
+    v = openloop.mean_velocity(y, window=0.001)  # at least one sample
+    assert np.isfinite(v[0]) and np.isnan(v[-1])
+    # A quadratic's centred difference is its velocity at the centre.
+    q = 0.5 * 0.2 * (np.arange(300) * 0.01) ** 2
+    np.testing.assert_allclose(openloop.mean_velocity(q)[25:275], 0.2 * np.arange(25, 275) * 0.01, rtol=1e-9)
+
+
+def test_ramp_offset_at_the_crossing():
+    log = _ramp_log([0.62])
+    u, y = log.u_valve[:, 0], log.x[:, 0]
+    up = u > 5.0 + 1e-9
+    # Crossing at 0.62 V, to one ramp step (0.1 V/s x 10 ms = 1 mV).
+    assert openloop.ramp_offset(u[up], y[up], "up") == pytest.approx(0.62, abs=1.01e-3)
+    # A lower threshold is crossed earlier: 1.25 cm/s at half the acceleration time, 0.62 - 0.15 V.
+    assert openloop.ramp_offset(u[up], y[up], "up", threshold=0.0125) == pytest.approx(0.47, abs=1.01e-3)
+    down = _ramp_log([-0.55])
+    u, y = down.u_valve[:, 0], down.x[:, 0]
+    sel = u < 5.0 - 1e-9
+    assert openloop.ramp_offset(u[sel], y[sel], "down") == pytest.approx(0.55, abs=1.01e-3)
+    with pytest.raises(ValueError, match=r"never reached a mean velocity of 0.025 m/s \(largest 0.0000 m/s\)"):
+        openloop.ramp_offset(u[sel], y[sel], "up")
+
+
+def test_fit_ramps_each_ramp_and_the_mean():
+    report = openloop.fit_ramps(_ramp_log([0.62, -0.55, 0.58]))
+    assert report.method == "ramp"
+    ramps = report.extra["ramps"]
+    assert [r["name"] for r in ramps] == ["V_hi", "V_low", "V_hi"]
+    assert ramps[0]["t0_s"] == pytest.approx(0.01, abs=1e-9)  # the first sample away from 5 V
+    assert ramps[1]["t0_s"] > ramps[0]["t0_s"] + 9.0
+    for r, offset in zip(ramps, (0.62, 0.55, 0.58)):
+        assert r["offset_V"] == pytest.approx(offset, abs=1.01e-3)
+        assert r["rate_V_per_s"] == pytest.approx(0.1, rel=1e-6)
+        # Noise-free: the mean velocity is a straight line through the crossing, no scatter.
+        assert 0.0 <= r["offset_std_V"] < 1e-6
+    assert report.estimates["V_hi"] == pytest.approx(0.60, abs=1.01e-3)
+    assert report.estimates["V_low"] == pytest.approx(0.55, abs=1.01e-3)
+    # Two ramps 40 mV apart: spread std 0.0283 V over sqrt(2); one ramp: its own (zero) error.
+    assert report.std["V_hi"] == pytest.approx(0.04 / np.sqrt(2) / np.sqrt(2), abs=1e-3)
+    assert report.std["V_low"] < 1e-6
+    assert report.warnings == []
+
+
+def test_fit_ramps_scatter_over_slope():
+    # A ripple of +-2 mm/s on the velocity after the start (stick-slip) scatters the mean velocity:
+    # the single-ramp error is that scatter over the slope of the line, 0.025 / (3 s x 0.1 V/s).
+    log = _ramp_log([0.62])
+    rng = np.random.default_rng(0)
+    x = log.x[:, 0].copy()
+    moving = np.flatnonzero(np.diff(x) > 0)
+    x[moving[0] + 1 :] += np.cumsum(rng.normal(0.0, 2e-3 * 0.01 * np.sqrt(50), len(x) - moving[0] - 1))
+    report = openloop.fit_ramps(Log(t=log.t, u_valve=log.u_valve, x=x[:, None]))
+    std = report.std["V_hi"]
+    slope = 0.025 / 3.0 / 0.1  # m/s per V
+    assert 0.3 * 2e-3 / slope < std < 3 * 2e-3 / slope
+    assert report.estimates["V_hi"] == pytest.approx(0.62, abs=4 * std)
+
+
+def test_fit_ramps_reports_the_ramp_it_cannot_read():
+    log = _ramp_log([0.62, -0.55])
+    x = log.x[:, 0].copy()
+    down = np.flatnonzero(log.u_valve[:, 0] < 5.0 - 1e-9)
+    x[down[0] :] = x[down[0]]  # the down ramp never moves
+    report = openloop.fit_ramps(Log(t=log.t, u_valve=log.u_valve, x=x[:, None]))
+    assert list(report.estimates) == ["V_hi"]
+    assert len(report.warnings) == 1 and report.warnings[0].startswith("V_low not identified from the down ramp at t = ")
+    still = Log(t=log.t, u_valve=log.u_valve, x=np.full_like(log.x, 0.5), source="still")
+    with pytest.raises(LogError, match="still: no valve ramp away from 5 V gave an offset .*; V_hi not identified"):
+        openloop.fit_ramps(still)
+
+
+def test_ramp_segments_longer_than_ten_samples():
+    u = np.r_[np.full(5, 5.0), 5.0 + 0.01 * np.arange(1, 12), np.full(5, 5.0), 5.0 - 0.01 * np.arange(1, 11), [5.0]]
+    segments = openloop._ramp_segments(u)
+    # The 11-sample up ramp counts; the 10-sample down ramp does not.
+    assert segments == [("up", slice(5, 16))]
+    two = np.r_[5.0 - 0.01 * np.arange(1, 13), [5.0], 5.0 + 0.01 * np.arange(1, 13)]
+    assert openloop._ramp_segments(two) == [("down", slice(0, 12)), ("up", slice(13, 25))]
+
+
+def test_steady_velocity_over_the_middle_half():
+    # Accelerating outside [0.3, 0.9] m (a 1.2 m stroke), 0.04 m/s inside: only the inside counts.
+    t = np.arange(0, 40, 0.01)
+    y = np.clip(0.04 * t, 0, 1.2)
+    y = np.where(y < 0.3, y**2 / 0.3 * 0.5 + 0.15, y)
+    assert openloop.steady_velocity(t, y) == pytest.approx(0.04, rel=1e-9)
+    # 19 samples inside the middle half of a 1.0 m stroke: an error; 20 are enough.
+    inside = np.r_[np.full(5, 0.1), 0.25 + 0.01 * np.arange(19), np.full(5, 0.9)]
+    with pytest.raises(ValueError, match="in 19 samples: need at least 20"):
+        openloop.steady_velocity(np.arange(len(inside)) * 0.01, inside, stroke=1.0)
+    edge = np.r_[np.full(5, 0.1), 0.25 + 0.5 / 19 * np.arange(20), np.full(5, 0.9)]
+    assert openloop.steady_velocity(np.arange(len(edge)) * 0.01, edge, stroke=1.0) == pytest.approx(0.5 / 19 / 0.01)
+
+
+def test_slope_standard_error_is_the_textbook_one():
+    # se(b) = s / sqrt(sum (t - tbar)^2), s^2 = SSR / (n - 2).
+    rng = np.random.default_rng(1)
+    t = np.arange(60) * 0.01
+    y = 0.4 + 0.05 * t + rng.normal(0, 1e-3, t.shape)
+    (b, a), se, resid = openloop._line(t, y)
+    ssr = np.sum((y - a - b * t) ** 2)
+    assert se == pytest.approx(np.sqrt(ssr / 58) / np.sqrt(np.sum((t - t.mean()) ** 2)), rel=1e-9)
+    np.testing.assert_allclose(resid, y - a - b * t, atol=1e-15)
+    slope, std = openloop._steady_slope(t, 0.3 + 0.5 * t, 1.2)
+    assert slope == pytest.approx(0.5) and std < 1e-12
+
+
+def test_with_offsets_writes_linear_and_control():
+    p = preset("thesis")
+    q = openloop.with_offsets(p, V_hi=0.5, V_low=0.9)
+    assert (q.linear.V_hi, q.linear.V_low, q.control.V_hi, q.control.V_low) == (0.5, 0.9, 0.5, 0.9)
+    r = openloop.with_offsets(p, V_low=0.9)
+    assert r.linear.V_hi == p.linear.V_hi and r.control.V_hi == p.control.V_hi and r.control.V_low == 0.9
+    assert q.actuator == p.actuator
+
+
+class OffsetPlant:
+    """Velocity K (|u_valve - 5| - offset) in the valve's direction beyond the offsets, else 0."""
+
+    def __init__(self, K, V_hi, V_low):
+        self.K, self.V_hi, self.V_low, self.x = K, V_hi, V_low, 0.6
+
+    def reset(self, positions):
+        self.x = float(positions[0])
+
+    def step(self, u):
+        d = u[0] - 5.0
+        v = self.K * (d - self.V_hi) if d > self.V_hi else self.K * (d + self.V_low) if d < -self.V_low else 0.0
+        self.x += v * 0.01
+        return np.array([self.x])
+
+
+def test_kv_curve_on_a_plant_of_known_gain():
+    plant = OffsetPlant(0.7, 0.6, 0.8)
+    u, kv = openloop.kv_curve(plant, [0.5, -0.5, 1.0], 0.6, 0.8, duration=4.0)
+    np.testing.assert_array_equal(u, [0.5, -0.5, 1.0])
+    np.testing.assert_allclose(kv, 0.7, rtol=1e-9)
+    # With the design's offsets wrong by 0.1 V the step is 0.1 V more open: K (u + 0.1) / u.
+    _, kv = openloop.kv_curve(OffsetPlant(0.7, 0.5, 0.8), [0.5], 0.6, 0.8, duration=4.0, stroke=1.2)
+    assert kv[0] == pytest.approx(0.7 * 0.6 / 0.5, rel=1e-9)
+    # A shorter stroke: the step starts at 5 % of it and is judged over its middle half.
+    _, kv = openloop.kv_curve(OffsetPlant(0.7, 0.6, 0.8), [0.5], 0.6, 0.8, duration=2.0, stroke=0.6)
+    assert kv[0] == pytest.approx(0.7, rel=1e-9)
+
+
+def test_kv_curve_runs_the_step_design():
+    # The step of fig. 5.6 through experiments.run: the log the curve reads starts at 5 % of the stroke.
+    plant = OffsetPlant(0.7, 0.6, 0.8)
+    log = experiments.run(experiments.step(0.5, 1.0, 0.6, 0.8), plant)
+    assert log.x[0, 0] == pytest.approx(0.06)
