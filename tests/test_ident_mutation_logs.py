@@ -333,3 +333,73 @@ def test_stuck_only_with_the_valve_open_and_away_from_the_stops():
     assert any("stuck" in w for w in _stuck(200, at=0.0105))
     assert not any("stuck" in w for w in _stuck(200, at=0.591, stroke=0.6))
     assert any("stuck" in w for w in _stuck(200, at=0.589, stroke=0.6))
+
+
+def test_header_rules_more(tmp_path):
+    # No cylinder column at all: one cylinder is expected, named without a number.
+    with pytest.raises(LogError, match="missing column 'u_valve_V'"):
+        read_log(_write(tmp_path, "time_s,ps_Pa", [(0, 7e5), (0.01, 7e5)]))
+    with pytest.raises(LogError, match="column 'pB' given for some cylinders only"):
+        read_log(_write(tmp_path, "time_s,u_valve1_V,x1_m,u_valve2_V,x2_m,pB1_Pa", [(0.01 * r, 5, 0.5, 5, 0.5, 1e5) for r in range(3)]))
+    # Header errors name the file.
+    path = _write(tmp_path, "time_s,u_valve_V,x_V", [(0, 5, 0.5), (0.01, 5, 0.5)])
+    with pytest.raises(LogError, match=rf"^{path}: unknown column 'x_V'"):
+        read_log(path)
+
+
+def test_npz_edge_cases(tmp_path):
+    path = tmp_path / "empty.npz"
+    np.savez(path)
+    with pytest.raises(LogError, match="missing column 'time_s'"):
+        read_log(path)
+    # Integer columns are read as floats, like the CSV's.
+    np.savez(path, time_s=np.arange(3), u_valve_V=np.array([5, 6, 5]), x_m=np.array([0, 1, 1]))
+    log = read_log(path)
+    assert log.t.dtype == float and log.x.dtype == float and log.u_valve.dtype == float
+    # Object arrays are refused unread (no pickles are loaded from a log file).
+    np.savez(path, time_s=np.array([0.0, 0.01], dtype=object), u_valve_V=np.full(2, 5.0), x_m=np.full(2, 0.5))
+    with pytest.raises(ValueError, match="allow_pickle"):
+        read_log(path)
+
+
+def test_duration_limit_exact():
+    # 8 samples 0.5 s apart last exactly 4.0 s: not shorter than a 4.0 s minimum.
+    log = _one(np.full(8, 7.0), np.linspace(0.3, 0.5, 8))
+    log = Log(t=np.arange(8) * 0.5, u_valve=log.u_valve, x=log.x)
+    assert not any("long" in w for w in excitation_warnings(log, min_duration=4.0))
+    assert any("4.00 s long" in w for w in excitation_warnings(log, min_duration=4.5))
+
+
+def test_share_limits_exact():
+    # Exactly 95 % (950 of 1000) is not "in more than 95 %" of the samples.
+    n = 1000
+    x = 0.3 + 0.05 * np.sin(np.arange(n) / 50)
+    u = np.full(n, 10.0)
+    u[:50] = 7.0
+    assert not any("saturated" in w for w in excitation_warnings(_one(u, x)))
+    u = np.full(n, 5.0)
+    u[:50] = 7.0
+    assert not any("closed" in w for w in excitation_warnings(_one(u, x)))
+
+
+def test_five_encoder_counts_is_motion():
+    # Encoder readings are whole counts: a span of exactly 5 counts is motion.
+    n = 600
+    u = 5.0 + 2.0 * np.sign(np.sin(np.arange(n) / 30))
+    x = np.r_[np.zeros(n // 2), np.full(n - n // 2, 5 * ENCODER_STEP)]
+    assert not any("motion" in w for w in excitation_warnings(_one(u, x)))
+
+
+def test_stuck_from_the_first_sample():
+    # Held from sample 0 for 101 samples: 100 unchanged differences, 1.00 s: not more than 1 s.
+    x = np.r_[np.full(101, 0.5), 0.5 - 0.001 * np.arange(1, 300)]
+    u = np.r_[np.full(101, 7.0), np.full(299, 4.5)]
+    assert not any("stuck" in w for w in excitation_warnings(_one(u, x)))
+
+
+def test_default_stroke_is_the_thesis_cylinders():
+    # 1.2 m (Table B.1): a reading held at 1.195 m is at the extended stop, not stuck.
+    assert not any("stuck" in w for w in _stuck(200, at=1.195, stroke=1.2))
+    x = np.r_[1.145 + 0.0005 * np.arange(101), np.full(200, 1.195), 1.195 - 0.001 * np.arange(1, 400)]
+    u = np.r_[np.full(101, 5.5), np.full(200, 7.0), np.full(399, 4.5)]
+    assert not any("stuck" in w for w in excitation_warnings(_one(u, x)))
