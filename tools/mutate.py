@@ -63,6 +63,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/realdata.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
+    "identification/load.py": ("tests/test_ident_mutation_load.py",),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }

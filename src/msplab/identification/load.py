@@ -288,7 +288,11 @@ def seal_friction(tests: list[ZillenData], cutoff: float = 5.0, v_min: float = 0
     fc = np.array([r["fit"].estimates["F_coulomb"] for r in rows])
     out = {"tests": [{"source": r["source"], "pressure_Pa": r["pressure_Pa"], **r["fit"].to_dict()} for r in rows]}
     if len(rows) >= 2:
-        (k_p, f0), cov = np.polyfit(p, fc, 1, cov=len(rows) > 3)
-        std = np.sqrt(np.diag(cov)) if len(rows) > 3 else np.full(2, np.nan)
+        if len(rows) > 3:
+            (k_p, f0), cov = np.polyfit(p, fc, 1, cov=True)
+            std = np.sqrt(np.diag(cov))
+        else:  # numpy's scaled covariance needs more points than the line's 2 + 2
+            k_p, f0 = np.polyfit(p, fc, 1)
+            std = np.full(2, np.nan)
         out.update({"F_c0": float(f0), "F_c0_std": float(std[1]), "k_p": float(k_p), "k_p_std": float(std[0])})
     return out

@@ -1,0 +1,233 @@
+"""The load fit (5.16) on force records whose parameters are known by construction.
+
+:func:`record` writes a piston that moves +-0.1 m by raised-cosine strokes with stops
+between them; on the strokes the force is exactly M a + beta v + F_c+/- sgn(v) + offset
+(the kinematics are analytic), during each stop it builds linearly to the breakaway force
+F_s, plus white noise of 0.5 N. The fit must return the constructor values within a few of
+its own standard errors. EMPS: the benchmark's published simulation figures (SOURCE.md).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msplab.identification import load, realdata
+from msplab.identification.logs import Log, LogError
+from msplab.models.parameters import preset
+
+TRUTH = {"mass": 3.0, "viscous": 60.0, "F_coulomb": 12.0, "F_static": 20.0, "offset": 4.0}
+DATA = Path("/work/shared/data")
+
+
+def record(seed=0, noise=0.5, Fc_pos=12.0, Fc_neg=12.0, n=16, dwell=0.6, move=1.2, dt=0.01, directions=(1.0, -1.0)):
+    """(t s, x m, force N) of n strokes alternating in ``directions``."""
+    M, beta, Fs, off = TRUTH["mass"], TRUTH["viscous"], TRUTH["F_static"], TRUTH["offset"]
+    rng = np.random.default_rng(seed)
+    xs, fs, x0 = [], [], 0.3
+    for k in range(n):
+        sign = directions[k % len(directions)]
+        td = np.arange(int(round(dwell / dt))) * dt
+        if dwell > 0:
+            xs.append(np.full(len(td), x0))
+            fs.append(off + sign * Fs * td / td[-1])
+        tm = np.arange(int(round(move / dt))) * dt
+        w = np.pi / move
+        v = sign * 0.05 * w * np.sin(w * tm)
+        a = sign * 0.05 * w**2 * np.cos(w * tm)
+        coulomb = np.where(v > 0, Fc_pos, np.where(v < 0, -Fc_neg, sign * (Fc_pos if sign > 0 else Fc_neg)))
+        xs.append(x0 + sign * 0.05 * (1 - np.cos(w * tm)))
+        fs.append(M * a + beta * v + coulomb + off)
+        x0 += sign * 0.1
+    x, f = np.concatenate(xs), np.concatenate(fs)
+    return np.arange(len(x)) * dt, x, f + rng.normal(0, noise, len(f))
+
+
+def test_fit_recovers_the_constructed_load():
+    report = load.fit_load(*record())
+    e, s = report.estimates, report.std
+    assert report.method == "load" and list(e) == ["mass", "viscous", "F_coulomb", "F_static", "offset"]
+    for name in ("mass", "viscous", "F_coulomb", "offset"):
+        assert abs(e[name] - TRUTH[name]) < 4 * s[name], name
+        assert 0 < s[name] < 0.05 * TRUTH[name], name
+    # The breakaway is the peak of the force filtered at 5 Hz, which rounds the corner where
+    # the stop's force ramp meets the stroke: measured 9 % low, so within 15 % below.
+    assert 0.85 * TRUTH["F_static"] < e["F_static"] < TRUTH["F_static"]
+    assert 0 < s["F_static"] < 0.5
+    # Every stop but the first (which starts the record) ends in motion: 15 events.
+    assert report.extra["breakaway_events"] == 15 and report.extra["cutoff_Hz"] == 5.0
+    assert report.warnings == [
+        "F_coulomb is the mean of both directions: the direction asymmetry is not separable from the offset without a known offset"
+    ]
+    # Noise 0.5 N on forces of tens of N: both the fit and the held-out third fit above 95 %.
+    assert report.fit_percent > 95 and report.fit_percent_validation > 95
+    assert report.residuals["std"] == pytest.approx(0.5, rel=0.3)
+    assert report.iterations > 0 and report.solve_time > 0
+    # Fit on the first two thirds only: fewer samples than the moving ones.
+    moving = report.extra["samples_fit"]
+    assert 0.55 * 1680 < moving < 0.68 * 1920
+
+
+def test_known_offset_splits_coulomb_by_direction():
+    report = load.fit_load(*record(Fc_pos=14.0, Fc_neg=10.0), offset=4.0)
+    e, s = report.estimates, report.std
+    assert list(e) == ["mass", "viscous", "F_coulomb", "F_static", "offset", "F_coulomb_pos", "F_coulomb_neg"]
+    assert abs(e["F_coulomb_pos"] - 14.0) < 4 * s["F_coulomb_pos"]
+    assert abs(e["F_coulomb_neg"] - 10.0) < 4 * s["F_coulomb_neg"]
+    assert e["F_coulomb"] == pytest.approx(0.5 * (e["F_coulomb_pos"] + e["F_coulomb_neg"]), rel=1e-12)
+    assert s["F_coulomb"] == pytest.approx(0.5 * np.hypot(s["F_coulomb_pos"], s["F_coulomb_neg"]), rel=1e-12)
+    assert e["offset"] == 4.0 and s["offset"] == 0.0
+    assert abs(e["mass"] - 3.0) < 4 * s["mass"] and abs(e["viscous"] - 60.0) < 4 * s["viscous"]
+    assert not any("mean of both directions" in w for w in report.warnings)
+    # Without the offset the asymmetry goes into it: F_c is the mean, offset + (14 - 10) / 2.
+    free = load.fit_load(*record(Fc_pos=14.0, Fc_neg=10.0))
+    assert abs(free.estimates["F_coulomb"] - 12.0) < 4 * free.std["F_coulomb"]
+    assert abs(free.estimates["offset"] - 6.0) < 4 * free.std["offset"]
+
+
+def test_held_out_tail_and_its_size():
+    t, x, f = record()
+    all_in = load.fit_load(t, x, f, validation_fraction=0.0)
+    assert all_in.fit_percent_validation is None
+    assert all_in.extra["samples_fit"] > load.fit_load(t, x, f).extra["samples_fit"] * 1.4
+
+
+def test_too_little_motion_is_an_error():
+    t, x, f = record()
+    with pytest.raises(LogError, match=r"log: only \d+ samples move faster than 1.0 m/s: need 50"):
+        load.fit_load(t, x, f, v_min=1.0)
+    # Within 2 cm of the given end stops nothing counts: 0.33 + 0.02 = 0.37 - 0.02.
+    with pytest.raises(LogError, match="mine: only 0 samples"):
+        load.fit_load(t, x, f, stroke=(0.33, 0.37), source="mine")
+    assert load.fit_load(t, x, f, stroke=(0.0, 1.2)).extra["samples_fit"] == load.fit_load(t, x, f).extra["samples_fit"]
+    # A 0.29-0.42 m stroke leaves out the samples below 0.31 m: fewer fit samples.
+    assert load.fit_load(t, x, f, stroke=(0.29, 0.42)).extra["samples_fit"] < load.fit_load(t, x, f).extra["samples_fit"]
+
+
+def test_one_direction_and_no_stops_are_warned():
+    t, x, f = record(directions=(1.0,), n=6)
+    report = load.fit_load(t, x, f)
+    assert any(w.startswith("0 samples move in the negative direction: Coulomb friction poorly identified") for w in report.warnings)
+    assert not any("positive direction" in w for w in report.warnings)
+    t, x, f = record(dwell=0.0)
+    report = load.fit_load(t, x, f)
+    assert np.isnan(report.estimates["F_static"]) and np.isnan(report.std["F_static"])
+    assert any("sticking intervals (|v| < 0.002 m/s for 50 ms) ended in motion: static friction not identified (need 3)" in w
+               for w in report.warnings)
+
+
+def test_stick_threshold_and_shortest_stop():
+    t, x, f = record(n=8)
+    # A stop shorter than 50 ms is not a sticking interval.
+    assert load.STICK_MIN_DURATION == 0.05
+    short = load.fit_load(*record(n=8, dwell=0.04))
+    assert short.extra["breakaway_events"] == 0
+    assert load.fit_load(*record(n=8, dwell=0.2)).extra["breakaway_events"] == 7
+    # v_stick defaults to v_min / 5; a larger one still finds the 7 stops that end in motion.
+    assert load.fit_load(t, x, f, v_stick=0.01).extra["breakaway_events"] == 7
+
+
+def test_derivatives_of_a_sine():
+    t = np.arange(0, 10, 0.01)
+    x = 0.1 * np.sin(2 * np.pi * 0.5 * t)
+    tu, dt, xf, v, a, ff = load.derivatives(t, x, 2 * x, cutoff=5.0)
+    assert dt == pytest.approx(0.01) and len(tu) == len(t)
+    w = 2 * np.pi * 0.5
+    mid = slice(100, -100)
+    # A 0.5 Hz sine through a 5 Hz zero-phase Butterworth: gain 1 to 1e-8; a central
+    # difference scales a sine by sin(w dt) / (w dt), 1 - 1.6e-4 here, each time it is taken.
+    np.testing.assert_allclose(xf[mid], x[mid], atol=1e-6)
+    err = (w * 0.01) ** 2 / 6
+    np.testing.assert_allclose(v[mid], 0.1 * w * np.cos(w * t[mid]), atol=1.1 * err * 0.1 * w)
+    np.testing.assert_allclose(a[mid], -0.1 * w**2 * np.sin(w * t[mid]), atol=2.2 * err * 0.1 * w**2)
+    np.testing.assert_allclose(ff[mid], 2 * x[mid], atol=2e-6)
+    for bad in (0.0, -1.0, 50.5):
+        with pytest.raises(ValueError, match=r"must be in \(0, 50\) Hz"):
+            load.derivatives(t, x, x, cutoff=bad)
+    assert len(load.derivatives(t, x, x, cutoff=49.9)[0]) == len(t)
+
+
+def test_jittered_samples_resampled_on_the_median_step():
+    rng = np.random.default_rng(2)
+    t = np.arange(500) * 0.01 + rng.uniform(-0.002, 0.002, 500)
+    t[0], t[-1] = 0.0, 4.99
+    grid, dt, y = load._uniform(t, 3.0 * t + 1.0)
+    assert grid[0] == 0.0 and dt == pytest.approx(np.median(np.diff(t)))
+    assert grid[-1] <= 4.99 and grid[-1] > 4.99 - dt
+    np.testing.assert_allclose(np.diff(grid), dt, rtol=1e-9)
+    np.testing.assert_allclose(y, 3.0 * grid + 1.0, rtol=1e-12)
+
+
+def test_piston_force_from_a_column_or_the_pressures():
+    params = preset("thesis").actuator
+    t = np.arange(5) * 0.01
+    log = Log(t=t, u_valve=np.full((5, 1), 5.0), x=np.full((5, 1), 0.5), force=np.arange(5.0)[:, None])
+    np.testing.assert_array_equal(load.piston_force(log, params), np.arange(5.0))
+    pA, pB = np.full((5, 1), 5e5), np.full((5, 1), 3e5)
+    log = Log(t=t, u_valve=log.u_valve, x=log.x, p_A=pA, p_B=pB)
+    # P_A A_A - P_B A_B - P_a A_r with Table B.1's areas (3.1172, 2.8031, 0.3142 cm^2... x10).
+    expected = 5e5 * 3.1172e-3 - 3e5 * 2.8031e-3 - 101300.0 * 0.3142e-3
+    np.testing.assert_allclose(load.piston_force(log, params), expected, rtol=1e-12)
+    for missing in (dict(p_A=pA), dict(p_B=pB), {}):
+        with pytest.raises(LogError, match="needs a force_N column or both pA_Pa and pB_Pa"):
+            load.piston_force(Log(t=t, u_valve=log.u_valve, x=log.x, source="s", **missing), params)
+
+
+def test_fit_load_log_keeps_clear_of_the_stops():
+    params = preset("thesis").actuator
+    t, x, f = record()
+    log = Log(t=t, u_valve=np.full((len(t), 1), 5.0), x=x[:, None], force=f[:, None], source="rec")
+    report = load.fit_load_log(log, params)
+    direct = load.fit_load(t, x, f, stroke=(0.0, params.stroke))
+    assert report.estimates == direct.estimates
+    # Its stroke can be overridden: the record's own span leaves nothing.
+    with pytest.raises(LogError, match="rec: only 0 samples"):
+        load.fit_load_log(log, params, stroke=(0.33, 0.37))
+
+
+def test_seal_friction_regression_on_pressure():
+    # Four tests whose Coulomb force is 5 N + 2e-5 N/Pa x p (the Zillen layout: force = friction + p A).
+    tests = []
+    for k, p in enumerate((1e5, 3e5, 5e5, 7e5)):
+        t, x, f = record(seed=k, Fc_pos=5.0 + 2e-5 * p, Fc_neg=5.0 + 2e-5 * p)
+        f = f - TRUTH["offset"]
+        tests.append(realdata.ZillenData(t=t, x=x, p=np.full(len(t), p), force=f + p * realdata.ZILLEN_AREA, source=f"p{k}"))
+    # v_min 1 cm/s as in the fits above (the default 2 mm/s keeps the reversals, where the
+    # filtered force passes between -F_c and +F_c, and biases F_c low in proportion).
+    out = load.seal_friction(tests, v_min=0.01)
+    assert [row["source"] for row in out["tests"]] == ["p0", "p1", "p2", "p3"]
+    assert [row["pressure_Pa"] for row in out["tests"]] == pytest.approx([1e5, 3e5, 5e5, 7e5])
+    # Not within the regression's standard errors (2e-3 relative): each fit's F_c carries a
+    # bias of the filtered reversals that grows with F_c (measured: k_p 2.5 % low), which the
+    # standard errors of a fit do not include. So 5 % on k_p, 0.3 N on F_c0.
+    assert out["k_p"] == pytest.approx(2e-5, rel=0.05) and 0 < out["k_p_std"] < 2e-7
+    assert out["F_c0"] == pytest.approx(5.0, abs=0.3) and 0 < out["F_c0_std"] < 0.1
+    assert out["tests"][0]["viscous"] == pytest.approx(60.0, rel=0.05)
+    # Two tests: the line, but no spread to give its errors; one test: no line.
+    two = load.seal_friction(tests[:2], v_min=0.01)
+    assert np.isnan(two["k_p_std"]) and abs(two["k_p"] - 2e-5) < 1e-6
+    assert "k_p" not in load.seal_friction(tests[:1], v_min=0.01)
+    # The defaults are the Zillen tests' (5 Hz, 2 mm/s): more samples than at 1 cm/s.
+    default = load.seal_friction(tests[:1])["tests"][0]
+    assert default["cutoff_Hz"] == 5.0 and default["samples_fit"] > out["tests"][0]["samples_fit"]
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared data not present")
+def test_emps_simulation_matches_the_benchmark_figures():
+    est = realdata.read_emps(DATA / "emps/DATA_EMPS.mat")
+    published = {"mass": 95.1089, "viscous": 203.5034, "F_coulomb": 20.3935, "offset": -3.1648, "F_static": float("nan")}
+    q, vir = load.simulate_emps(est, published)
+    rel = lambda a, b: 100 * np.linalg.norm(a - b) / np.linalg.norm(a)  # noqa: E731
+    # SOURCE.md: the benchmark's simulation with these estimates errs by 0.0138 % on position,
+    # 0.229 % on velocity and 5.85 % on force; this simulation (exact sticking, 1 ms steps) is
+    # measured at 0.0012 %, 0.17 % and 5.30 %.
+    assert rel(est.q, q) < 0.0138
+    assert rel(np.gradient(est.q, 1e-3), np.gradient(q, 1e-3)) < 0.229
+    assert 4.85 < rel(est.vir, vir) < 5.85
+    # fit_emps is fit_load on gtau vir with the 20 Hz cut-off and 1 cm/s threshold it documents.
+    report = load.fit_emps(est)
+    same = load.fit_load(est.t, est.q, est.force, cutoff=20.0, v_min=0.01)
+    assert [report.estimates[k] for k in ("mass", "viscous", "F_coulomb", "offset")] == [
+        same.estimates[k] for k in ("mass", "viscous", "F_coulomb", "offset")]
+    assert report.extra["samples_fit"] == same.extra["samples_fit"]
+    assert report.extra["cutoff_Hz"] == 20.0
