@@ -64,6 +64,9 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
     "identification/load.py": ("tests/test_ident_mutation_load.py",),
+    "identification/fitting.py": (
+        "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
+    ),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
