@@ -348,3 +348,84 @@ def test_twin_plant_platform_pressures_and_supply(thesis):
     np.testing.assert_array_equal(b, z[3:12:4])
     expected = z[-1] if tw.supply is not None else tw.actuators[0].P_supply
     assert plant.supply_pressure() == expected
+
+
+def test_defaults_are_the_documented_ones():
+    # Stroke 1.2 m (Table B.1): every design starts where its docstring says on that stroke.
+    assert ex.valve_step(6.0, 0.1).x0 == pytest.approx(0.06) and ex.valve_step(4.0, 0.1).x0 == pytest.approx(1.14)
+    assert ex.ramp(0.1, "up", 1.0).x0 == 0.6
+    for e in (ex.random_valve(1.0), ex.random_control(1.0, 0.6, 0.7), ex.prbs(1.0), ex.chirp(1.0), ex.steps(n=2)):
+        assert e.x0 == 0.6, e.name
+    # ramps(): 0.05 V/s to +-0.8 V, 16 s each way and 1 s between: the 33 s of design("ramps").
+    r = ex.ramps()
+    assert len(r.u_valve) == 3300 and r.x0 == pytest.approx(0.18) and r.name == "ramps +-0.8 V at 0.05 V/s"
+    assert ex.ramps(stroke=2.0).x0 == pytest.approx(0.3)
+    # Random designs: +-1 V (5.1.4); prbs on a 0.3 s clock; chirp 0.1 to 5 Hz; steps rest 0.5 s.
+    assert np.abs(ex.random_valve(30.0, seed=0).u_valve - 5.0).max() == pytest.approx(1.0, abs=0.05)
+    assert np.abs(ex.random_control(30.0, 0.6, 0.7, seed=0).u_valve - 5.0).max() == pytest.approx(1.7, abs=0.05)
+    p = ex.prbs(6.0, seed=0)
+    assert set(np.round(p.u_valve, 12)) == {4.0, 6.0}
+    assert np.all((np.flatnonzero(np.diff(p.u_valve)) + 1) % 30 == 0)
+    t = np.arange(1000) * 0.01
+    np.testing.assert_allclose(ex.chirp(10.0).u_valve, 5.0 + np.sin(2 * np.pi * (0.1 * t + 4.9 * t**2 / 20.0)), atol=1e-12)
+    s = ex.steps(n=4, seed=0)
+    np.testing.assert_array_equal(_runs(s.u_valve)[1::2], 50)
+    # design()'s offsets are the thesis preset's 0.59 / 0.78 V: u = 0.5 V steps to 6.09 V.
+    assert ex.design("step").u_valve[0] == pytest.approx(6.09)
+    ru = ex.design("random-u", seed=1)
+    assert len(ru.u_valve) == 6000
+    d = ru.u_valve - 5.0
+    assert d[d > 0].min() >= 0.59 and d[d < 0].max() <= -0.78
+
+
+def test_random_control_amplitude_both_ways():
+    # u uniform in +-0.5 V: never beyond 5 + 0.6 + 0.5 nor 5 - 0.7 - 0.5.
+    e = ex.random_control(60.0, 0.6, 0.7, amplitude=0.5, seed=4)
+    d = e.u_valve - 5.0
+    assert d.max() <= 1.1 and d.min() >= -1.2 and d.max() > 1.05 and d.min() < -1.15
+
+
+def test_twin_plant_noise_is_seeded_unbiased_and_independent(thesis):
+    def draws(seed, std=0.8):
+        plant = ex.TwinPlant(twin.single(thesis), pressure_noise_std=std, seed=seed)
+        plant.reset([0.4])
+        z = plant.twin.state
+        return np.array([plant.pressures() for _ in range(1600)])[:, :, 0] - z[2:4]
+
+    a, b = draws(3), draws(3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, draws(4))
+    # Zero mean to 4 standard errors (0.08 Pa), the given spread, p_A and p_B noises apart.
+    assert np.all(np.abs(a.mean(axis=0)) < 4 * 0.8 / 40) and np.std(a[:, 0]) == pytest.approx(0.8, rel=0.1)
+    assert abs(np.corrcoef(a[:, 0], a[:, 1])[0, 1]) < 0.15
+
+
+def test_shared_supply_pressure_read_from_the_state(thesis):
+    tw = twin.platform(thesis)
+    assert tw.supply is not None
+    plant = ex.TwinPlant(tw)
+    plant.reset([0.3, 0.6, 0.9])
+    z = tw.state
+    z[-1] = 6.5e5
+    tw.reset(z)
+    assert plant.supply_pressure() == 6.5e5
+
+
+def test_run_on_a_plant_without_n_sends_one_command():
+    class One:
+        x = 0.4
+
+        def step(self, u):
+            assert len(u) == 1
+            self.x += 0.5 * (u[0] - 5.0) * 0.01
+            return np.array([self.x])
+
+    assert ex.run(ex.Experiment("e", np.full(3, 7.0), 0.9), One()).x.shape == (3, 1)
+
+
+def test_stop_guard_only_for_commands_towards_the_stop():
+    # Past the upper margin holding 5 V, then retracting: 5 V is not "towards" it, so 4 V follows.
+    e = ex.Experiment("hold then back", np.r_[np.full(3, 5.0), np.full(5, 4.0)], 1.17)
+    np.testing.assert_array_equal(ex.run(e, Integrator()).u_valve[:, 0], [5, 5, 5, 4, 4, 4, 4, 4])
+    e = ex.Experiment("hold then up", np.r_[np.full(3, 5.0), np.full(5, 5.5)], 0.03)
+    np.testing.assert_array_equal(ex.run(e, Integrator()).u_valve[:, 0], [5, 5, 5, 5.5, 5.5, 5.5, 5.5, 5.5])
