@@ -67,7 +67,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/fitting.py": (
         "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
     ),
-    "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
+    "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
