@@ -55,9 +55,11 @@ def test_emps_reader_errors(tmp_path):
     with pytest.raises(LogError, match="not a MATLAB file"):
         realdata.read_emps(text)
     ok = tmp_path / "ok.mat"
-    savemat(ok, {"t": np.arange(3.0), "qm": np.ones(3), "qg": np.zeros(3), "vir": np.full(3, 2.0), "gtau": 3.0,
-                 "kp": 4.0, "kv": 5.0, "pulses_N": np.array([0.0, 1.0, 0.0])})
+    # Integer variables (the PULSES file's pulses are uint8) are read as floats.
+    savemat(ok, {"t": np.arange(3), "qm": np.ones(3, int), "qg": np.zeros(3, int), "vir": np.full(3, 2, int), "gtau": 3.0,
+                 "kp": 4.0, "kv": 5.0, "pulses_N": np.array([0, 1, 0], np.uint8)})
     d = realdata.read_emps(ok)
+    assert all(a.dtype == float for a in (d.t, d.q, d.qg, d.vir, d.pulses))
     assert (d.gtau, d.kp, d.kv) == (3.0, 4.0, 5.0) and d.pulses.tolist() == [0.0, 1.0, 0.0]
     np.testing.assert_array_equal(d.force, [6.0, 6.0, 6.0])
     np.testing.assert_array_equal(d.q, [1.0, 1.0, 1.0])
@@ -67,10 +69,11 @@ def test_zillen_units_and_friction_force():
     # SOURCE.md: bore 25.7 mm, so A = pi 0.01285^2 = 5.1874e-4 m^2.
     assert realdata.ZILLEN_AREA == pytest.approx(5.1874e-4, rel=1e-4)
     d = realdata.read_zillen(ZILLEN)
-    raw = [float(v) for v in ZILLEN.open().readline().split()]
-    # Columns: time ms, three voltages, position mm, pressure bar (gauge), force N.
-    assert d.t[0] == raw[0] * 1e-3 and d.x[0] == pytest.approx(raw[4] * 1e-3, abs=1e-15)
-    assert d.p[0] == pytest.approx(raw[5] * 1e5, abs=1e-9) and d.force[0] == raw[6]
+    raw = [float(v) for v in ZILLEN.open().readlines()[1].split()]
+    # Columns: time ms, three voltages, position mm, pressure bar (gauge), force N (row 2:
+    # 273 ms, 1.724 mm, 3.030 bar, 164.724 N).
+    assert d.t[1] == raw[0] * 1e-3 == 0.273 and d.x[1] == pytest.approx(1.724e-3, abs=1e-15)
+    assert d.p[1] == pytest.approx(3.030e5, abs=1e-9) and d.force[1] == raw[6] == 164.724
     assert d.source == str(ZILLEN) and len(d.t) == 6340  # SOURCE.md's sample count for 3 bar
     np.testing.assert_allclose(d.friction_force, d.force - d.p * 5.1874e-4, atol=0.01)
     assert 2.9e5 < d.p.mean() < 3.1e5
@@ -118,6 +121,11 @@ def test_idim_ls_reproduces_the_published_vector_within_its_standard_errors(emps
     assert report.extra["condition_number"] == pytest.approx(25.99, abs=0.005)
     theta = np.array([e[n] for n in idim.NAMES])
     assert idim.relative_error(val, theta) == pytest.approx(5.98, abs=0.005)
+    # Ordinary least squares' standard errors: s^2 = ||r||^2 / (n - 4) times diag((X^T X)^-1).
+    X, y = idim.observation(est)
+    r = y - X @ np.array([e[n] for n in idim.NAMES])
+    expected = np.sqrt(np.dot(r, r) / (len(y) - 4) * np.diag(np.linalg.inv(X.T @ X)))
+    np.testing.assert_allclose([s[n] for n in idim.NAMES], expected, rtol=1e-6)
     # (24841 - 49) rows after the skip, one in nd = round(0.8 * 500 / 40) = 10 kept: 2480.
     assert report.extra["samples"] == 2480 and idim.SKIP == 49
     assert report.residuals["std"] == pytest.approx(
