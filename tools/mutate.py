@@ -68,6 +68,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
     ),
     "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
+    "identification/steps.py": ("tests/test_ident_mutation_steps.py",),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""

@@ -1,0 +1,210 @@
+"""K_v from step logs (5.25) on logs written here, whose answers are known by construction.
+
+:func:`step_log` holds the valve at each given voltage with rests at 5 V between; during a hold
+the piston's velocity approaches v with time constant tau (x = x0 + v (t - tau (1 - e^(-t/tau)))),
+read by the encoder (15 pi / 128 mm counts). So each hold's steady velocity is v, K_v per step
+is v / u with u the control input of fig. 5.10, and a K_v(u) = a + b u design gives
+K_v(0.5 V) = a + b / 2 exactly.
+"""
+
+import numpy as np
+import pytest
+
+from msplab.identification import steps as st
+from msplab.identification.logs import Log, LogError
+from msplab.twin import ENCODER_STEP
+
+V_HI, V_LOW = 0.6, 0.7
+
+
+def step_log(holds, rest=0.5, tau=0.05, x0=0.6, quantise=True, source="steps"):
+    """``holds``: (u_valve V, seconds, velocity m/s) each, a rest of ``rest`` s at 5 V after each."""
+    u, x, pos = [np.full(int(round(rest / 0.01)), 5.0)], [np.full(int(round(rest / 0.01)), x0)], x0
+    for u_valve, seconds, v in holds:
+        t = np.arange(1, int(round(seconds / 0.01)) + 1) * 0.01
+        path = pos + v * (t - tau * (1 - np.exp(-t / tau)))
+        u += [np.full(len(t), u_valve), np.full(int(round(rest / 0.01)), 5.0)]
+        pos = path[-1]
+        x += [path, np.full(int(round(rest / 0.01)), pos)]
+    u, x = np.concatenate(u), np.concatenate(x)
+    x = np.round(x / ENCODER_STEP) * ENCODER_STEP if quantise else x
+    return Log(t=np.arange(len(u)) * 0.01, u_valve=u[:, None], x=x[:, None], source=source)
+
+
+def kv_design(u, a, b):
+    """Velocity of a step of control input ``u`` (V) when K_v(u) = a + b |u|."""
+    return (a + b * abs(u)) * u
+
+
+def _holds(us, a=0.6, b=0.1, seconds=0.8):
+    out = []
+    for u in us:
+        u_valve = 5.0 + u + V_HI if u > 0 else 5.0 + u - V_LOW
+        out.append((u_valve, seconds, kv_design(u, a, b)))
+    return out
+
+
+def test_segment_holds_and_their_lengths():
+    log = step_log([(6.0, 1.0, 0.05), (4.0, 0.1, -0.05), (6.5, 0.3, 0.05)])
+    steps = st.segment_steps(log)
+    assert [(s.u_valve, s.stop - s.start) for s in steps] == [(6.0, 100), (4.0, 10), (6.5, 30)]
+    assert [s.status for s in steps] == ["", "too short", ""]
+    assert steps[0].start == 50 and steps[0].t0 == pytest.approx(0.5)
+    assert [s.direction for s in steps] == ["ext", "ret", "ext"]
+    # A change of level without a rest between starts a new step; 1 mV apart is one level.
+    u = np.r_[np.full(50, 5.0), np.full(30, 6.0), np.full(30, 6.0005), np.full(30, 6.5), np.full(50, 5.0)]
+    log = Log(t=np.arange(len(u)) * 0.01, u_valve=u[:, None], x=np.full((len(u), 1), 0.6))
+    assert [(s.start, s.stop) for s in st.segment_steps(log)] == [(50, 110), (110, 140)]
+    # A 5.0005 V hold is at rest (within LEVEL_TOLERANCE = 1 mV).
+    u = np.r_[np.full(50, 5.0005), np.full(30, 6.0), np.full(50, 5.0)]
+    log = Log(t=np.arange(len(u)) * 0.01, u_valve=u[:, None], x=np.full((len(u), 1), 0.6))
+    assert [(s.start, s.stop) for s in st.segment_steps(log)] == [(50, 80)]
+
+
+def test_not_a_step_log():
+    rng = np.random.default_rng(0)
+    u = 5.0 + rng.uniform(-1, 1, 500)
+    log = Log(t=np.arange(500) * 0.01, u_valve=u[:, None], x=np.full((500, 1), 0.6), source="rand")
+    with pytest.raises(LogError, match=r"rand: not a step log: the valve rests at 5 V in 0\.\d % of the samples"):
+        st.segment_steps(log)
+    # 5 % at rest is enough to be read; no hold of 0.2 s is not.
+    u = np.r_[np.full(25, 5.0), 5.0 + 0.5 * np.sign(np.sin(np.arange(475)))]
+    log = Log(t=np.arange(500) * 0.01, u_valve=u[:, None], x=np.full((500, 1), 0.6), source="fast")
+    with pytest.raises(LogError, match=r"fast: not a step log: \d+ valve holds away from 5 V, the longest 0.0\d s"):
+        st.segment_steps(log)
+    u = np.r_[np.full(24, 5.0), np.full(476, 6.0)]
+    log = Log(t=np.arange(500) * 0.01, u_valve=u[:, None], x=np.full((500, 1), 0.6), source="few")
+    with pytest.raises(LogError, match="rests at 5 V in 4.8 %"):
+        st.segment_steps(log)
+    u = np.r_[np.full(50, 4.0), np.full(20, 6.0), np.full(430, 4.0)]
+    log = Log(t=np.arange(500) * 0.01, u_valve=u[:, None], x=np.full((500, 1), 0.6))
+    assert len(st.segment_steps(log, rest=4.0)) == 1
+    # A hold of exactly 0.2 s (20 samples) is a step.
+    u = np.r_[np.full(50, 5.0), np.full(20, 6.0), np.full(50, 5.0)]
+    log = Log(t=np.arange(120) * 0.01, u_valve=u[:, None], x=np.full((120, 1), 0.6))
+    assert st.segment_steps(log)[0].status == ""
+
+
+def test_steady_window_after_the_transient():
+    # tau = 0.1 s: the slopes of the thirds agree within 1 % once e^(-t/tau) is well under 1 %.
+    log = step_log([(6.0, 2.0, 0.08)], tau=0.1, quantise=False)
+    t, y = log.t[50:250], log.x[50:250, 0]
+    first, v, s, resid = st.steady_window(t, y, 1.2)
+    assert first % 5 == 0 and 0.2 <= first * 0.01 <= 0.8
+    # The window's own rule: its thirds agree to STEADY_CHANGE (1 %) of the velocity, so the
+    # transient's tail biases v by less than that; the error floor is the encoder's count / sqrt 12.
+    assert v == pytest.approx(0.08, rel=st.STEADY_CHANGE) and 0 < s < 1e-3
+    assert len(resid) == 200 - first
+    # Quantised: the same bound plus 4 of its standard errors.
+    log = step_log([(6.0, 2.0, 0.08)], tau=0.1)
+    first, v, s, _ = st.steady_window(log.t[50:250], log.x[50:250, 0], 1.2)
+    assert abs(v - 0.08) < st.STEADY_CHANGE * 0.08 + 4 * s
+
+
+def test_steady_window_refusals():
+    t = np.arange(100) * 0.01
+    # 7 counts of travel: not moving; steady travel but below 8 counts over the window: not moving.
+    assert st.steady_window(t, 0.6 + 7 * ENCODER_STEP * t, 1.2) == "not moving"
+    assert st.steady_window(t, 0.6 + 8.5 * ENCODER_STEP * t / t[-1], 1.2) != "not moving"
+    # Constant acceleration: the thirds' slopes never agree.
+    assert st.steady_window(t, 0.6 + 0.5 * t**2, 1.2) == "not steady"
+    # Too few samples (under MIN_STEADY = 0.3 s) between the start and the stop margin.
+    assert st.steady_window(t[:25], 0.6 + 0.1 * t[:25], 1.2) == "not steady"
+    # Running into the end stop: only the samples before 97 % of the stroke are used.
+    y = np.minimum(1.1 + 0.1 * t, 1.2)
+    out = st.steady_window(t, y, 1.2)
+    assert out[1] == pytest.approx(0.1, rel=1e-9) and len(out[3]) == int(np.ceil((0.97 * 1.2 - 1.1) / 0.1 / 0.01)) - out[0]
+    y = np.maximum(0.1 - 0.1 * t, 0.0)
+    assert st.steady_window(t, y, 1.2)[1] == pytest.approx(-0.1, rel=1e-9)
+
+
+def test_offset_from_the_slowest_steps():
+    # A line through the three slowest: v = 0.2 (du - 0.65), so 2.5 cm/s at du = 0.775 V.
+    du = np.array([0.9, 0.7, 1.5, 0.8])
+    v = 0.2 * (du - 0.65)
+    assert st.offset_from_steps(du, v) == pytest.approx(0.775, abs=1e-12)
+    assert st.offset_from_steps(du, v, threshold=0.01) == pytest.approx(0.7, abs=1e-12)
+    # Two steps: the line through both.
+    assert st.offset_from_steps(du[:2], v[:2]) == pytest.approx(0.775, abs=1e-12)
+    with pytest.raises(ValueError, match="1 moving step"):
+        st.offset_from_steps(du[:1], v[:1])
+    with pytest.raises(ValueError, match="does not grow"):
+        st.offset_from_steps(du, 1.0 - v)
+
+
+def test_kv_curve_at_half_a_volt():
+    us = [0.3, -0.3, 0.6, -0.6, 0.9, -0.9, 1.2, -1.2]
+    report = st.fit_steps(step_log(_holds(us, a=0.6, b=0.1), x0=0.3), V_HI, V_LOW)
+    e, s = report.estimates, report.std
+    assert report.method == "step" and report.extra["steps_steady"] == 8 and report.extra["steps_total"] == 8
+    assert list(e) == ["Kv", "Kv_ext_mean", "Kv_ext", "Kv_ret_mean", "Kv_ret"]
+    # K_v(0.5) = 0.6 + 0.1 x 0.5 = 0.65 each way; the per-step mean over 0.3-1.2 V: 0.6 + 0.1 x 0.75.
+    for d in ("ext", "ret"):
+        assert abs(e[f"Kv_{d}"] - 0.65) < 4 * s[f"Kv_{d}"] + 1e-3, d
+        assert e[f"Kv_{d}_mean"] == pytest.approx(0.675, abs=2e-3)
+        assert s[f"Kv_{d}_mean"] == pytest.approx(np.std([0.63, 0.66, 0.69, 0.72], ddof=1), rel=0.05)
+        curve = report.extra["Kv_curve"][d]
+        assert curve["slope_per_V"] == pytest.approx(0.1, abs=5e-3) and curve["at_0V"] == pytest.approx(0.6, abs=5e-3)
+        assert curve["u_range_V"] == pytest.approx([0.3, 1.2], abs=1e-9)
+    assert e["Kv"] == pytest.approx(0.5 * (e["Kv_ext"] + e["Kv_ret"]))
+    assert s["Kv"] == pytest.approx(0.5 * np.hypot(s["Kv_ext"], s["Kv_ret"]))
+    assert report.extra["offsets_used"] == {"V_hi": V_HI, "V_low": V_LOW}
+    assert report.warnings == [] and report.problems == [] and report.identified
+    assert report.fit_percent > 99.0  # straight lines read through whole encoder counts
+    first = report.extra["steps"][0]
+    assert first["status"] == "steady" and first["u_valve_V"] == pytest.approx(5.9) and first["u"] == pytest.approx(0.3)
+    assert first["Kv"] == pytest.approx(0.63, abs=2e-3) and first["duration_s"] == pytest.approx(0.8)
+    assert first["t0_s"] == pytest.approx(0.5) and 0.05 <= first["steady_from_s"] <= 1.0
+    assert report.extra["steps"][1]["u"] == pytest.approx(-0.3)
+
+
+def test_few_steps_give_their_mean():
+    report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.5], a=0.6, b=0.0)), V_HI, V_LOW)
+    e, s = report.estimates, report.std
+    assert e["Kv_ext"] == pytest.approx(0.6, abs=2e-3) and e["Kv_ret"] == pytest.approx(0.6, abs=2e-3)
+    assert "1 steady ret step(s) over 0.00 V of opening: K_v_ret is their mean, not a curve" in report.warnings
+    assert "2 steady ext step(s) over 0.00 V of opening: K_v_ext is their mean, not a curve" in report.warnings
+    assert np.isnan(s["Kv_ret_mean"]) and s["Kv_ret"] > 0 and s["Kv_ext"] > 0
+    assert report.extra["Kv_curve"] == {}
+
+
+def test_offsets_read_off_the_steps():
+    # v = 0.4 (du - 0.55) extending: 2.5 cm/s at du = 0.55 + 0.025 / 0.4 = 0.6125 V.
+    holds = [(5.0 + du, 1.5, 0.4 * (du - 0.55)) for du in (0.62, 0.66, 0.7, 0.9, 1.1)]
+    holds += [(5.0 - du, 1.5, -0.3 * (du - 0.6)) for du in (0.66, 0.7, 0.75, 0.9, 1.2)]
+    report = st.fit_steps(step_log(holds, x0=0.4))
+    e = report.estimates
+    assert e["V_hi"] == pytest.approx(0.6125, abs=3e-3) and e["V_low"] == pytest.approx(0.6 + 0.025 / 0.3, abs=3e-3)
+    assert np.isnan(report.std["V_hi"]) and report.extra["offsets_used"]["V_hi"] == e["V_hi"]
+    assert report.problems == []
+    # The slowest steps three times 2.5 cm/s: an extrapolation, reported as a problem.
+    fast = [(5.0 + du, 1.0, 0.4 * (du - 0.3)) for du in (0.6, 0.7, 0.8, 1.0)] + [(4.0, 1.0, -0.1), (3.8, 1.0, -0.14)]
+    report = st.fit_steps(step_log(fast, x0=0.4), V_low=V_LOW)
+    assert len(report.problems) == 1 and report.problems[0].startswith("V_hi = ")
+    assert "extrapolated from steps no slower than 0.120 m/s" in report.problems[0] and not report.identified
+
+
+def test_skipped_steps_and_missing_directions():
+    holds = _holds([0.5, 0.8, 1.1], a=0.3)
+    holds.insert(1, (5.0 + V_HI + 0.5, 0.8, 0.0))  # inside the dead band: not moving, not warned
+    report = st.fit_steps(step_log(holds, x0=0.2), V_HI, V_LOW)
+    statuses = [s["status"] for s in report.extra["steps"]]
+    assert statuses == ["steady", "not moving", "steady", "steady"]
+    assert not any("skipped" in w for w in report.warnings)
+    assert "no steady ret step opens the valve 0.15 V past V_low: K_v_ret not identified" in report.warnings
+    assert "Kv_ret" not in report.estimates and report.estimates["Kv"] == report.estimates["Kv_ext"]
+    assert report.std["Kv"] == pytest.approx(report.std["Kv_ext"])
+    # A step too small past its offset (u < 0.15 V) is left out of the curve, with a warning if alone.
+    report = st.fit_steps(step_log(_holds([0.5, 0.8, 1.1, -0.1], a=0.3), x0=0.2), V_HI, V_LOW)
+    assert "no steady ret step opens the valve 0.15 V past V_low: K_v_ret not identified" in report.warnings
+    # Offsets wrong the other way round: the ret steps' u has the wrong sign, K_v NaN.
+    with pytest.raises(LogError, match=r"steps: none of 2 steps gave K_v \(steady\): nothing to fit"):
+        st.fit_steps(step_log(_holds([0.3, -0.3])), 1.5, 1.5)
+    # Too short to be steady: named in the warnings.
+    report = st.fit_steps(step_log(_holds([0.5, -0.8, 1.1]) + [(6.5, 0.25, 0.3)]), V_HI, V_LOW)
+    assert any(w.startswith("step at t = ") and w.endswith("V skipped: not steady") for w in report.warnings)
+    report = st.fit_steps(step_log(_holds([0.5, -0.8, 1.1]) + [(6.5, 0.1, 0.3)]), V_HI, V_LOW)
+    assert any(w.endswith("skipped: too short") for w in report.warnings)
+    # Reading the offset needs two moving steps in the direction.
+    report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.8, 1.1], a=0.3), x0=0.3), V_hi=V_HI)
+    assert "V_low not read off the steps: 1 moving step(s): need two to place the 2.5 cm/s offset" in report.warnings
