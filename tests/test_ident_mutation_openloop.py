@@ -167,11 +167,14 @@ class OffsetPlant:
 
     def __init__(self, K, V_hi, V_low):
         self.K, self.V_hi, self.V_low, self.x = K, V_hi, V_low, 0.6
+        self.resets, self.steps = [], 0
 
     def reset(self, positions):
         self.x = float(positions[0])
+        self.resets.append(self.x)
 
     def step(self, u):
+        self.steps += 1
         d = u[0] - 5.0
         v = self.K * (d - self.V_hi) if d > self.V_hi else self.K * (d + self.V_low) if d < -self.V_low else 0.0
         self.x += v * 0.01
@@ -196,3 +199,55 @@ def test_kv_curve_runs_the_step_design():
     plant = OffsetPlant(0.7, 0.6, 0.8)
     log = experiments.run(experiments.step(0.5, 1.0, 0.6, 0.8), plant)
     assert log.x[0, 0] == pytest.approx(0.06)
+
+
+def test_kv_curve_defaults_and_stroke():
+    # Default: 4 s steps (1 start reading + 400 commands) from 5 % of a 1.2 m stroke.
+    plant = OffsetPlant(0.2, 0.6, 0.8)
+    openloop.kv_curve(plant, [0.5], 0.6, 0.8)
+    assert plant.steps == 401 and plant.resets == [pytest.approx(0.06)]
+    # A 0.6 m stroke: start at 3 cm, and the stop guard ends the step 5 cm from the far end.
+    plant = OffsetPlant(0.7, 0.6, 0.8)
+    _, kv = openloop.kv_curve(plant, [0.5], 0.6, 0.8, duration=4.0, stroke=0.6)
+    assert plant.resets == [pytest.approx(0.03)] and 0.55 < plant.x < 0.6
+    assert kv[0] == pytest.approx(0.7, rel=1e-9)
+
+
+def test_averaging_window_sets_the_crossing():
+    # The velocity jumps from 0 to 3 cm/s at t1 = 5 s on a 0.1 V/s ramp: the centred mean over a
+    # window W reaches 2.5 cm/s when (t - t1 + W/2) / W = 5/6, i.e. at t1 + W/3: 0.5 V + 0.1 W / 3.
+    t = np.arange(1000) * 0.01
+    u = 5.0 + 0.1 * t
+    y = 0.3 + 0.03 * np.clip(t - 5.0, 0, None)
+    assert openloop.ramp_offset(u, y, "up") == pytest.approx(0.5 + 0.1 * 0.5 / 3, abs=1.01e-3)
+    assert openloop.ramp_offset(u, y, "up", window=1.5) == pytest.approx(0.5 + 0.1 * 1.5 / 3, abs=1.01e-3)
+    log = Log(t=t, u_valve=u[:, None], x=y[:, None])
+    assert openloop.fit_ramps(log).estimates["V_hi"] == pytest.approx(0.5 + 0.1 * 0.5 / 3, abs=1.01e-3)
+    assert openloop.fit_ramps(log, window=1.5).estimates["V_hi"] == pytest.approx(0.5 + 0.1 * 1.5 / 3, abs=1.01e-3)
+
+
+def test_a_failed_ramp_does_not_end_the_reading():
+    log = _ramp_log([-0.55, 0.62])
+    x = log.x[:, 0].copy()
+    up = np.flatnonzero(log.u_valve[:, 0] > 5.0 + 1e-9)
+    x[: up[0]] = x[0]  # the down ramp (first) never moves
+    x[up[0] :] -= x[up[0]] - x[0]
+    report = openloop.fit_ramps(Log(t=log.t, u_valve=log.u_valve, x=x[:, None]))
+    assert list(report.estimates) == ["V_hi"] and report.estimates["V_hi"] == pytest.approx(0.62, abs=1.01e-3)
+    # Down ramps only: V_low alone.
+    report = openloop.fit_ramps(_ramp_log([-0.55]))
+    assert list(report.estimates) == ["V_low"] and report.estimates["V_low"] == pytest.approx(0.55, abs=1.01e-3)
+
+
+def test_single_ramp_error_needs_a_line():
+    # A fast ramp (5 V/s): 0.12 V around the crossing holds 2 samples, too few for the line: NaN.
+    t = np.arange(200) * 0.01
+    u = np.minimum(5.0 + 5.0 * t, 10.0)
+    y = 0.3 + 0.5 * 0.05 * np.clip(t - 0.1, 0, None) ** 2 * 20
+    report = openloop.fit_ramps(Log(t=t, u_valve=u[:, None], x=y[:, None]))
+    assert np.isnan(report.extra["ramps"][0]["offset_std_V"]) and np.isnan(report.std["V_hi"])
+    # A step, not a ramp (one constant opening): no line either.
+    u = np.r_[np.full(50, 5.0), np.full(150, 6.0)]
+    y = 0.3 + 0.05 * np.clip(t - 0.5, 0, None)
+    report = openloop.fit_ramps(Log(t=t, u_valve=u[:, None], x=y[:, None]))
+    assert report.estimates["V_hi"] == pytest.approx(1.0) and np.isnan(report.std["V_hi"])

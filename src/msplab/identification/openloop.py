@@ -148,8 +148,9 @@ def fit_ramps(log: Log, threshold: float = OFFSET_VELOCITY, window: float = 0.5)
         single = np.array([r["offset_std_V"] for r in rows])
         n = len(rows)
         estimates[name] = float(values.mean())
-        spread = float(values.std(ddof=1)) if n > 1 else 0.0
-        stds[name] = float(max(spread, float(np.nanmean(single)) if np.isfinite(single).any() else np.nan) / np.sqrt(n))
+        spread = float(values.std(ddof=1)) if n > 1 else float("nan")
+        mean_single = float(np.nanmean(single)) if np.isfinite(single).any() else float("nan")
+        stds[name] = float(np.fmax(spread, mean_single) / np.sqrt(n))  # NaN only when neither is known
     return FitReport(method="ramp", estimates=estimates, std=stds, warnings=warnings, extra={"ramps": per_ramp})
 
 
