@@ -1,0 +1,155 @@
+"""The nonlinear grey-box fit (section 5.1) on short twin logs, against the twin's own parameters.
+
+Fast by design: 3 s logs of the ``far`` twin (mass +30 %, friction x1.5, 6 bar; the prior is
+the thesis preset) made with one implicit-Euler substep per 10 ms sample and fitted with the
+same one substep, so model and data step alike (the module docstring: the step must match the
+data's). The answer key is the twin's parameter set; the tolerance is a few of the fit's own
+standard errors. The long fits (60 s, five substeps) stay in tests/test_ident_fits.py.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from msplab import twin
+from msplab.identification import experiments, nonlinear
+from msplab.identification.fitting import LIMIT_STATUSES, OVER_BUDGET
+from msplab.identification.logs import Log
+
+
+def _log(far, seconds=3.0, seed=3, pressures=True, supply=True):
+    plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=seed, substeps=1), 1000.0, seed=seed + 1)
+    log = experiments.run(experiments.random_control(seconds, far.control.V_hi, far.control.V_low, seed=seed), plant)
+    return dataclasses.replace(
+        log, p_A=log.p_A if pressures else None, p_B=log.p_B if pressures else None,
+        p_supply=log.p_supply if supply else None,
+    )
+
+
+@pytest.fixture(scope="module")
+def far_log(far):
+    return _log(far)
+
+
+@pytest.fixture(scope="module")
+def report(far_log, thesis):
+    return nonlinear.fit_nonlinear(far_log, thesis, substeps=1, budget=60.0)
+
+
+def test_recovers_the_twin_within_its_errors(report, far):
+    a = far.actuator
+    e, s = report.estimates, report.std
+    assert list(e) == ["Cv", "F_static", "F_coulomb", "beta", "mass", "pA0", "pB0"]
+    for name, truth in (("Cv", a.Cv), ("F_static", a.F_static), ("F_coulomb", a.F_coulomb), ("beta", a.beta), ("mass", a.mass)):
+        assert abs(e[name] - truth) < 4 * s[name], name
+    # The logged pressures pin the force balance: errors of 0.01-20 % (F_static least).
+    assert s["Cv"] < 1e-3 * a.Cv and s["mass"] < 0.01 * a.mass and s["F_static"] < 0.5 * a.F_static
+    assert report.identified and report.warnings == [] and report.fit_percent_validation > 99.0
+    assert report.extra["pressures_used"] and report.extra["supply"] == "logged" and report.extra["substeps"] == 1
+    assert report.extra["samples_fit"] == 200 and report.extra["samples_validation"] == 100
+    assert report.extra["friction"] == "stick-slip" and report.extra["valve_dead_band_fitted"] is False
+    assert report.bounds == {n: nonlinear.BOUNDS[n] for n in nonlinear.FREE}
+    assert len(report.extra["starts"]) == 1 and report.extra["starts"][0]["start_factor"] == 1.0
+    assert report.extra["budget_s"] == 60.0 and 0 < report.solve_time < 60.0
+    assert report.iterations == report.extra["starts"][0]["iterations"] > 0
+
+
+def test_parameter_set_written(report, far, thesis):
+    e = report.estimates
+    act = report.params.actuator
+    assert report.params.name.startswith("nonlinear fit of ")
+    assert (act.Cv, act.F_static, act.F_coulomb, act.beta) == (e["Cv"], e["F_static"], e["F_coulomb"], e["beta"])
+    assert act.mass_piston == pytest.approx(e["mass"] - thesis.actuator.mass_load, rel=1e-12)
+    # The supply was logged, so the prior's is kept.
+    assert act.P_supply == thesis.actuator.P_supply
+    assert report.params.linear == thesis.linear
+
+
+def test_initial_pressures_within_their_errors(far_log, report):
+    # The run's first sample holds 5 V from rest: the logged pressures (sigma 1 kPa) there.
+    for name, column in (("pA0", far_log.p_A), ("pB0", far_log.p_B)):
+        assert abs(report.estimates[name] - column[0, 0]) < 4 * np.hypot(report.std[name], 1000.0)
+
+
+def test_supply_fitted_when_not_logged_and_given_when_passed(far, thesis):
+    # No ps_Pa column and no supply given: P_supply is fitted, here from a prior that is the
+    # twin's own set but for 7 bar of supply (the twin's is 6 bar).
+    log = _log(far, supply=False)
+    prior = dataclasses.replace(far, actuator=dataclasses.replace(far.actuator, P_supply=7e5))
+    fitted = nonlinear.fit_nonlinear(log, prior, substeps=1, budget=60.0)
+    e, s = fitted.estimates, fitted.std
+    assert list(e) == ["Cv", "F_static", "F_coulomb", "beta", "mass", "P_supply", "pA0", "pB0"]
+    assert fitted.extra["supply"] == "fitted" and fitted.bounds["P_supply"] == nonlinear.BOUNDS["P_supply"]
+    assert abs(e["P_supply"] - 6e5) < 4 * s["P_supply"] and s["P_supply"] < 2000.0
+    assert fitted.params.actuator.P_supply == e["P_supply"]
+    # Given: used as is, not estimated, and written into the parameter set.
+    given = nonlinear.fit_nonlinear(log, prior, substeps=1, budget=60.0, supply=6e5, max_iter=2)
+    assert given.extra["supply"] == "given" and "P_supply" not in given.estimates
+    assert given.params.actuator.P_supply == 6e5
+    # Mass held at the prior's: not estimated, and the prior's piston mass kept.
+    held = nonlinear.fit_nonlinear(_log(far), thesis, substeps=1, fit_mass=False, max_iter=2)
+    assert "mass" not in held.estimates and held.params.actuator.mass_piston == thesis.actuator.mass_piston
+
+
+def test_position_only_log_errors_grow(far, thesis, report):
+    log = _log(far, pressures=False)
+    fitted = nonlinear.fit_nonlinear(log, thesis, substeps=1, budget=60.0, max_iter=40)
+    assert fitted.extra["pressures_used"] is False
+    # From position alone the friction barely changes the motion (the module docstring): the
+    # friction errors are larger than with the pressures logged (measured: 1.7 times).
+    for name in ("F_static", "F_coulomb"):
+        assert fitted.std[name] > 1.3 * report.std[name], name
+
+
+def test_limits_budget_and_starts(far_log, thesis):
+    limited = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, max_iter=1, starts=3)
+    assert [t["start_factor"] for t in limited.extra["starts"]] == [1.0, 0.7, 1.4]
+    assert all(t["status"] in LIMIT_STATUSES and t["iterations"] == 1 for t in limited.extra["starts"])
+    assert limited.iterations == 3 and not limited.identified
+    over = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, budget=0.05)
+    assert over.status == OVER_BUDGET and not over.identified and len(over.extra["starts"]) == 1
+
+
+def test_fit_window_and_its_checks(far_log, thesis):
+    short = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, fit_seconds=1.0, max_iter=2)
+    assert short.extra["samples_fit"] == 100 and short.extra["samples_validation"] == 200
+    assert nonlinear.fit_nonlinear(far_log, thesis, substeps=1, fit_seconds=0.05, max_iter=1).extra["samples_fit"] == 20
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ValueError, match="fit_seconds = .*: must be finite and > 0"):
+            nonlinear.fit_nonlinear(far_log, thesis, fit_seconds=bad)
+    for bad in (0.95, -0.1):
+        with pytest.raises(ValueError, match=f"validation_fraction = {bad!r} leaves"):
+            nonlinear.fit_nonlinear(far_log, thesis, validation_fraction=bad)
+    whole = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, validation_fraction=0.0, max_iter=1)
+    assert whole.fit_percent_validation is None and whole.extra["samples_fit"] == 300
+
+
+def test_valve_dead_band_added(far_log, thesis):
+    fitted = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, valve=True, max_iter=1)
+    assert list(fitted.estimates)[:8] == ["Cv", "F_static", "F_coulomb", "beta", "mass", "u_overlap", "u_null", "u_edge"]
+    assert fitted.extra["valve_dead_band_fitted"] is True and fitted.bounds["u_null"] == (-0.5, 0.5)
+
+
+def test_step_function_is_the_twins_sample(far):
+    # One 10 ms sample of the twin (one substep, no encoder) from a moving state: the step's
+    # residual at (z_old, twin's z_new) is zero with theta = 1 (the parameters as given).
+    a = far.actuator
+    tw = twin.single(far, substeps=1, quantise=False)
+    z0 = np.array([0.5, 0.05, 4.0e5, 3.5e5])
+    tw.reset(z0)
+    tw.step([6.2])
+    z1 = tw.state
+    step = nonlinear.step_function(a, substeps=1)
+    scale = np.array([1.0, 1.0, 1e5, 1e5])
+    r = np.asarray(step(z0 / scale, z1 / scale, [6.2, a.P_supply / 1e5], np.ones(len(nonlinear.FREE))), float).ravel()
+    assert np.abs(r).max() < 1e-6
+    # theta scaled by the values given: theta = 2 for the mass is twice the mass.
+    heavier = np.asarray(step(z0 / scale, z1 / scale, [6.2, a.P_supply / 1e5], [1, 1, 1, 1, 2.0]), float).ravel()
+    assert np.abs(heavier).max() > 1e-4
+    fitted_supply = nonlinear.step_function(a, substeps=1, fit_supply=True)
+    r = np.asarray(fitted_supply(z0 / scale, z1 / scale, [6.2, 0.0], np.ones(6)), float).ravel()
+    assert np.abs(r).max() < 1e-6
+    # _simulate runs the same sample forward.
+    z = nonlinear._simulate(step, z0 / scale, np.array([[6.2], [a.P_supply / 1e5]]), np.ones(5))
+    np.testing.assert_allclose(z[:, 1] * scale, z1, rtol=1e-6, atol=1e-9)
