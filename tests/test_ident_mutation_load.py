@@ -231,3 +231,118 @@ def test_emps_simulation_matches_the_benchmark_figures():
         same.estimates[k] for k in ("mass", "viscous", "F_coulomb", "offset")]
     assert report.extra["samples_fit"] == same.extra["samples_fit"]
     assert report.extra["cutoff_Hz"] == 20.0
+
+
+def test_breakaway_intervals_by_hand():
+    # dt = 10 ms: stuck runs of 5 samples (50 ms) count, 4 do not; runs touching either end of
+    # the record do not (they may not end in motion); |v| equal to v_stick is moving.
+    v = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.5, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0], float)
+    force = np.arange(len(v), dtype=float)
+    peaks = load._breakaway(v, force, 1.0, 0.5, 0.01)
+    # Runs: 0-5 (start: out), 7-10 (4 samples: out), 13-17 (5: in, peak |17 - 1|), 20-25 (end: out).
+    np.testing.assert_array_equal(peaks, [16.0])
+    assert load._breakaway(v, force, 1.0, 0.51, 0.01).tolist() == [16.0]  # 0.5 < 0.51 joins 12: peak still 16
+    assert load._breakaway(v, -force, 30.0, 0.5, 0.01).tolist() == [30.0 + 17.0]
+
+
+def test_explicit_stick_threshold_is_used():
+    t, x, f = record(n=8)
+    assert load.fit_load(t, x, f, v_stick=1e-12).extra["breakaway_events"] == 0
+
+
+def test_filter_start_up_is_left_out():
+    # The first 0.5 s (inside the 3 / (5 Hz x 10 ms) = 60-sample guard) moves with a force
+    # 100 N off the model: left out, the estimates are those of the clean record.
+    t, x, f = record(dwell=0.0)
+    f = f.copy()
+    f[:50] += 100.0
+    for stroke in (None, (0.0, 1.2)):
+        report = load.fit_load(t, x, f, stroke=stroke)
+        assert abs(report.estimates["mass"] - TRUTH["mass"]) < 4 * report.std["mass"]
+        assert abs(report.estimates["offset"] - TRUTH["offset"]) < 4 * report.std["offset"]
+
+
+def test_negative_only_motion_is_warned():
+    t, x, f = record(directions=(-1.0,), n=3)
+    x = x + 0.3
+    report = load.fit_load(t, x, f)
+    assert any(w.startswith("0 samples move in the positive direction: Coulomb friction poorly identified") for w in report.warnings)
+
+
+def test_log_fits_use_the_stroke_and_the_pressures():
+    params = preset("thesis").actuator
+    t, x, f = record()
+    x = x - 0.29  # strokes within 1-11 cm of the retracted end stop
+    log = Log(t=t, u_valve=np.full((len(t), 1), 5.0), x=x[:, None], force=f[:, None], source="near")
+    assert load.fit_load_log(log, params).extra["samples_fit"] < load.fit_load(t, x, f).extra["samples_fit"]
+    # From chamber pressures: the force is P_A A_A - P_B A_B - P_a A_r (Table B.1 areas).
+    p_B = np.full(len(t), 3e5)
+    p_A = (f + p_B * params.area_B + params.P_atm * params.area_rod) / params.area_A
+    plog = Log(t=t, u_valve=log.u_valve, x=(x + 0.29)[:, None], p_A=p_A[:, None], p_B=p_B[:, None], source="p")
+    report = load.fit_load_log(plog, params)
+    assert abs(report.estimates["mass"] - TRUTH["mass"]) < 4 * report.std["mass"]
+
+
+def test_seal_friction_options_reach_each_fit():
+    tests = []
+    for k, p in enumerate((1e5, 3e5, 5e5)):
+        t, x, f = record(seed=k, Fc_pos=5.0 + 2e-5 * p, Fc_neg=5.0 + 2e-5 * p)
+        tests.append(realdata.ZillenData(t=t, x=x, p=np.full(len(t), p), force=f - 4.0 + p * realdata.ZILLEN_AREA, source=f"p{k}"))
+    out = load.seal_friction(tests, cutoff=8.0, v_min=0.01)
+    assert all(row["cutoff_Hz"] == 8.0 for row in out["tests"])
+    # Three tests: the line, without numpy's scaled covariance (it needs more points than 4).
+    assert out["k_p"] == pytest.approx(2e-5, rel=0.05) and np.isnan(out["k_p_std"]) and np.isnan(out["F_c0_std"])
+    still = realdata.ZillenData(t=tests[0].t, x=np.full(len(tests[0].t), 0.3), p=tests[0].p, force=tests[0].force, source="still")
+    with pytest.raises(LogError, match="still: only 0 samples"):
+        load.seal_friction([still])
+
+
+class _Emps:
+    """An EMPS-like record written here for the closed-loop simulation (SI, 100 ms steps)."""
+
+    @staticmethod
+    def data(qg, q0=0.0, pulses=None, n=4):
+        t = np.arange(n) * 0.1
+        q = np.r_[q0, np.full(n - 1, 0.5)]  # only q[0] (the start) is read by the simulation
+        return realdata.EmpsData(t=t, q=q, qg=np.full(n, qg), vir=np.zeros(n), gtau=2.0, kp=3.0, kv=4.0,
+                                 pulses=pulses, source="hand")
+
+
+def test_emps_simulation_by_hand():
+    # M = 2 kg, Fv = 1 N s/m, Fc = 1 N, Fs = 3 N, offset 0.5 N; gtau 2 N/V, kp 3 1/s, kv 4 V s/m,
+    # 0.1 s steps, reference 1 m from rest at 0, pulses 1 N at k = 0 with gain 0.5.
+    # k = 0: u = clip(12) = 10 V; drive 20 + 0.5 - 0.5 = 20 N; v_free = 1.0 > Fs dt / M = 0.15,
+    #        so v = 1.0 - 0.05 = 0.95 m/s and q1 = 0.095 m.
+    # k = 1: qdot = (0.0475 - 0) / 0.1; u = 12 x 0.905 - 4 x 0.475 = 8.96 V; v = 0.95 + 0.1 (17.42 - 0.95) / 2 - 0.05.
+    est = {"mass": 2.0, "viscous": 1.0, "F_coulomb": 1.0, "F_static": 3.0, "offset": 0.5}
+    q, vir = load.simulate_emps(_Emps.data(1.0, pulses=np.array([1.0, 0, 0, 0])), est, pulse_gain=0.5)
+    np.testing.assert_allclose(q[:3], [0.0, 0.095, 0.26735], atol=1e-12)
+    np.testing.assert_allclose(vir[:3], [10.0, 8.96, 3.4448], atol=1e-12)
+    # Without pulse gain (the default) the pulses do nothing: drive 19.5 N at k = 0.
+    q, _ = load.simulate_emps(_Emps.data(1.0, pulses=np.array([1.0, 0, 0, 0])), est)
+    assert q[1] == pytest.approx(0.1 * (0.1 * 19.5 / 2 - 0.05), abs=1e-12)
+    # Retracting: clipped at -10 V, drive -20.5 N, v = -1.025 + 0.05.
+    q, vir = load.simulate_emps(_Emps.data(-1.0), est)
+    assert vir[0] == -10.0 and q[1] == pytest.approx(-0.0975, abs=1e-12)
+
+
+def test_emps_simulation_sticks_below_the_static_force():
+    # Reference 0.2 m: u = 2.4 V, drive 4.3 N, v_free = 0.215 m/s under Fs dt / M = 0.25: stuck
+    # for good. With no static force given the Coulomb limit (0.05 m/s) applies and it moves.
+    est = {"mass": 2.0, "viscous": 1.0, "F_coulomb": 1.0, "F_static": 5.0, "offset": 0.5}
+    q, vir = load.simulate_emps(_Emps.data(0.2, q0=0.0, n=6), est)
+    np.testing.assert_array_equal(q, 0.0)
+    np.testing.assert_allclose(vir, 2.4, atol=1e-12)
+    q, _ = load.simulate_emps(_Emps.data(0.2, q0=0.0, n=6), {**est, "F_static": float("nan")})
+    assert q[1] == pytest.approx(0.1 * (0.215 - 0.05), abs=1e-12)
+    q, _ = load.simulate_emps(_Emps.data(0.2, q0=0.0, n=6), {k: v for k, v in est.items() if k != "F_static"})
+    assert q[1] == pytest.approx(0.1 * (0.215 - 0.05), abs=1e-12)
+    # Started at 0.1 m: the first reading is the start.
+    assert load.simulate_emps(_Emps.data(0.2, q0=0.1), est)[0][0] == 0.1
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared data not present")
+def test_emps_fit_options_and_errors():
+    est = realdata.read_emps(DATA / "emps/DATA_EMPS.mat")
+    with pytest.raises(LogError, match=f"{DATA / 'emps/DATA_EMPS.mat'}: only 0 samples move faster than 10.0 m/s"):
+        load.fit_emps(est, v_min=10.0)
