@@ -70,6 +70,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
     "identification/steps.py": ("tests/test_ident_mutation_steps.py",),
     "identification/linearfit.py": ("tests/test_ident_mutation_linearfit.py",),
+    "identification/pipeline.py": ("tests/test_ident_mutation_pipeline.py",),
     "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
