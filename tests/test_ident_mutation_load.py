@@ -20,9 +20,10 @@ TRUTH = {"mass": 3.0, "viscous": 60.0, "F_coulomb": 12.0, "F_static": 20.0, "off
 DATA = Path("/work/shared/data")
 
 
-def record(seed=0, noise=0.5, Fc_pos=12.0, Fc_neg=12.0, n=16, dwell=0.6, move=1.2, dt=0.01, directions=(1.0, -1.0)):
-    """(t s, x m, force N) of n strokes alternating in ``directions``."""
-    M, beta, Fs, off = TRUTH["mass"], TRUTH["viscous"], TRUTH["F_static"], TRUTH["offset"]
+def record(seed=0, noise=0.5, Fc_pos=12.0, Fc_neg=12.0, n=16, dwell=0.6, move=1.2, dt=0.01, directions=(1.0, -1.0), **truth):
+    """(t s, x m, force N) of n strokes alternating in ``directions`` (``truth`` overrides TRUTH)."""
+    p = {**TRUTH, **truth}
+    M, beta, Fs, off = p["mass"], p["viscous"], p["F_static"], p["offset"]
     rng = np.random.default_rng(seed)
     xs, fs, x0 = [], [], 0.3
     for k in range(n):
@@ -238,11 +239,12 @@ def test_breakaway_intervals_by_hand():
     # the record do not (they may not end in motion); |v| equal to v_stick is moving.
     v = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.5, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0], float)
     force = np.arange(len(v), dtype=float)
+    force[12] = 100.0
     peaks = load._breakaway(v, force, 1.0, 0.5, 0.01)
     # Runs: 0-5 (start: out), 7-10 (4 samples: out), 13-17 (5: in, peak |17 - 1|), 20-25 (end: out).
     np.testing.assert_array_equal(peaks, [16.0])
-    assert load._breakaway(v, force, 1.0, 0.51, 0.01).tolist() == [16.0]  # 0.5 < 0.51 joins 12: peak still 16
-    assert load._breakaway(v, -force, 30.0, 0.5, 0.01).tolist() == [30.0 + 17.0]
+    assert load._breakaway(v, force, 1.0, 0.51, 0.01).tolist() == [99.0]  # 0.5 < 0.51: sample 12 joins
+    assert load._breakaway(v, -np.arange(len(v), dtype=float), 30.0, 0.5, 0.01).tolist() == [30.0 + 17.0]
 
 
 def test_explicit_stick_threshold_is_used():
@@ -346,3 +348,52 @@ def test_emps_fit_options_and_errors():
     est = realdata.read_emps(DATA / "emps/DATA_EMPS.mat")
     with pytest.raises(LogError, match=f"{DATA / 'emps/DATA_EMPS.mat'}: only 0 samples move faster than 10.0 m/s"):
         load.fit_emps(est, v_min=10.0)
+
+
+def test_small_values_are_not_held_off_zero():
+    # The bounds keep mass > 1e-6 kg and the friction >= 0, nothing more: a 0.5 kg piston with
+    # 0.5 N s/m and 0.5 N of Coulomb friction (noise 0.05 N) is found within its errors.
+    t, x, f = record(noise=0.05, mass=0.5, viscous=0.5, Fc_pos=0.5, Fc_neg=0.5, F_static=2.0)
+    report = load.fit_load(t, x, f)
+    for name, truth in (("mass", 0.5), ("viscous", 0.5), ("F_coulomb", 0.5)):
+        assert abs(report.estimates[name] - truth) < 4 * report.std[name], name
+    known = load.fit_load(*record(noise=0.05, Fc_pos=0.6, Fc_neg=0.4, mass=0.5, viscous=0.5, offset=0.2), offset=0.2)
+    assert abs(known.estimates["F_coulomb_neg"] - 0.4) < 4 * known.std["F_coulomb_neg"]
+    assert abs(known.estimates["F_coulomb_pos"] - 0.6) < 4 * known.std["F_coulomb_pos"]
+    assert abs(known.estimates["mass"] - 0.5) < 4 * known.std["mass"]
+
+
+def test_three_breakaways_are_enough():
+    report = load.fit_load(*record(n=4))
+    assert report.extra["breakaway_events"] == 3 and np.isfinite(report.estimates["F_static"])
+
+
+def test_offset_is_not_judged_for_identifiability():
+    # A zero offset has an infinite relative error by construction: the offset is a nuisance
+    # term, so no "not identified" warning names it.
+    report = load.fit_load(*record(offset=0.0))
+    assert abs(report.estimates["offset"]) < 4 * report.std["offset"]
+    assert not any(w.startswith("offset is not identified") for w in report.warnings)
+    assert not any("is not identified" in w for w in report.warnings)
+
+
+def test_resampling_from_a_later_start():
+    t = 10.0 + np.arange(300) * 0.01
+    grid, dt, y = load._uniform(t, 2.0 * t)
+    assert len(grid) == 300 and grid[0] == 10.0
+    np.testing.assert_allclose(y, 2.0 * grid, rtol=1e-12)
+
+
+def test_butterworth_order_four():
+    # Digital Butterworth of order N: |H|^2 = 1 / (1 + (tan(pi f / fs) / tan(pi fc / fs))^(2N));
+    # run forward and backward that is the amplitude gain: 10 Hz through 5 Hz at 100 Hz, N = 4.
+    t = np.arange(2000) * 0.01
+    gain = 1.0 / (1.0 + (np.tan(np.pi * 0.1) / np.tan(np.pi * 0.05)) ** 8)
+    ff = load.derivatives(t, np.zeros_like(t), np.sin(2 * np.pi * 10 * t), cutoff=5.0)[5]
+    np.testing.assert_allclose(ff[500:1500], gain * np.sin(2 * np.pi * 10 * t[500:1500]), atol=0.02 * gain)
+    # Any cut-off in (0, Nyquist): 0.5 Hz is allowed; the Nyquist frequency itself (64 Hz at
+    # 1/128 s steps, exact in binary) is not.
+    assert len(load.derivatives(t, t, t, cutoff=0.5)[0]) == 2000
+    t2 = np.arange(500) / 128.0
+    with pytest.raises(ValueError, match=r"must be in \(0, 64\) Hz"):
+        load.derivatives(t2, t2, t2, cutoff=64.0)
