@@ -256,3 +256,47 @@ def test_simulate_steps_solves_an_implicit_step():
     z = fit.simulate_steps(step, np.array([0.1]), u, np.array([1.0]))
     assert z.shape == (1, 5) and z[0, 0] == 0.1
     np.testing.assert_allclose(z[0, 1:] ** 3 + z[0, 1:], z[0, :-1] + u[0], atol=1e-10)
+
+
+def test_residual_stats_three_samples():
+    # r = (1, -1, 1): deviations (2, -4, 2) / 3, lag-1 autocorrelation (-8 - 8) / (4 + 16 + 4) = -2/3.
+    assert fit.residual_stats(np.array([1.0, -1.0, 1.0]))["lag1"] == pytest.approx(-2.0 / 3.0, rel=1e-12)
+
+
+def test_report_forms_keep_finite_figures():
+    r = _report(fit_percent_validation=80.0, problems=["first", "second"])
+    assert r.to_dict()["fit_percent_validation"] == 80.0
+    assert r.summary().splitlines()[-1] == "  NOT IDENTIFIED (m): first; second"
+
+
+def _single_shooting_optimum(u, y, mask):
+    """(a, b, z0) minimising the measured output error, by scipy's least squares (another solver)."""
+    from scipy.optimize import least_squares as scipy_least_squares
+
+    def residual(p):
+        a, b, z0 = p
+        z = [z0]
+        for uk in u:
+            z.append(a * z[-1] + b * uk)
+        return (np.array(z) - np.nan_to_num(y))[mask] / 0.01
+
+    return scipy_least_squares(residual, [0.5, 1.0, 0.0], xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+
+
+def test_shooting_fit_reaches_the_optimum_another_solver_finds():
+    u, _, y = _first_order()
+    sol = _shoot(u, y)
+    np.testing.assert_allclose([*sol.theta, sol.z[0, 0]], _single_shooting_optimum(u, y, np.isfinite(y)), atol=1e-6)
+    gappy = y.copy()
+    gappy[10:20] = np.nan
+    sol = _shoot(u, gappy, z_guess=np.nan_to_num(gappy, nan=0.0)[None, :])
+    np.testing.assert_allclose([*sol.theta, sol.z[0, 0]], _single_shooting_optimum(u, gappy, np.isfinite(gappy)), atol=1e-6)
+
+
+def test_simulation_goes_on_where_newton_fails():
+    # z_new^2 + 1 = 0 has no real root: Newton does not converge, and the run still returns
+    # (the validation fit of a model that cannot be stepped then shows it) instead of raising.
+    zo, zn, uu, th = ca.SX.sym("zo"), ca.SX.sym("zn"), ca.SX.sym("u"), ca.SX.sym("th")
+    step = ca.Function("s", [zo, zn, uu, th], [zn**2 + 1.0 + 0 * (zo + uu + th)])
+    z = fit.simulate_steps(step, np.array([0.5]), np.zeros((1, 3)), np.array([0.0]))
+    assert z.shape == (1, 4)
