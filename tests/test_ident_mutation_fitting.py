@@ -300,3 +300,18 @@ def test_simulation_goes_on_where_newton_fails():
     step = ca.Function("s", [zo, zn, uu, th], [zn**2 + 1.0 + 0 * (zo + uu + th)])
     z = fit.simulate_steps(step, np.array([0.5]), np.zeros((1, 3)), np.array([0.0]))
     assert z.shape == (1, 4)
+
+
+def test_to_scipy_keeps_empty_trailing_rows_and_columns():
+    m = fit._to_scipy(ca.sparsify(ca.DM([[0, 2.0, 0], [0, 0, 0]])))
+    assert m.shape == (2, 3) and m.nnz == 1
+
+
+def test_least_squares_starts_where_asked_and_keeps_lower_bounds():
+    # r = theta^2 - 1 has minima at -1 and +1 (and a stationary point at 0): from -0.9 it finds -1.
+    theta = ca.MX.sym("theta", 1)
+    res = ca.Function("r", [theta], [theta**2 - 1.0])
+    assert fit.least_squares(res, np.array([-0.9]), [-10.0], [10.0]).theta[0] == pytest.approx(-1.0, abs=1e-8)
+    assert fit.least_squares(res, np.array([0.9]), [-10.0], [10.0]).theta[0] == pytest.approx(1.0, abs=1e-8)
+    # A lower bound above the unconstrained optimum holds: from 3, with theta >= 2, theta = 2.
+    assert fit.least_squares(res, np.array([3.0]), [2.0], [10.0]).theta[0] == pytest.approx(2.0, abs=1e-7)
