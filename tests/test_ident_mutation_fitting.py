@@ -123,6 +123,9 @@ def test_covariance_by_hand():
     # A parameter the residual does not depend on: its variance is infinite, the other's kept.
     cov = fit._covariance(np.array([[1.0, 0.0], [2.0, 0.0]]), np.array([1.0, 1.0]), 4)
     assert np.isinf(cov[1, 1]) and np.isinf(cov[0, 1]) and cov[0, 0] == pytest.approx(2.0 / 2 / 5)
+    # Every off-diagonal entry of the null parameter is infinite too.
+    cov = fit._covariance(np.array([[1.0, 0.0], [2.0, 0.0]]), np.array([1.0, 1.0]), 4)
+    assert np.all(np.isinf(cov[1, :])) and np.all(np.isinf(cov[:, 1]))
     # Collinear columns, not zero: the pseudo-inverse of [[5, 5], [5, 5]] (eigenvalue 10 along
     # (1, 1) / sqrt 2) is 0.05 everywhere, times s^2 = 2 / (4 - 2); no infinite entry.
     cov = fit._covariance(np.array([[1.0, 1.0], [2.0, 2.0]]), np.array([1.0, 1.0]), 4)
@@ -315,3 +318,37 @@ def test_least_squares_starts_where_asked_and_keeps_lower_bounds():
     assert fit.least_squares(res, np.array([0.9]), [-10.0], [10.0]).theta[0] == pytest.approx(1.0, abs=1e-8)
     # A lower bound above the unconstrained optimum holds: from 3, with theta >= 2, theta = 2.
     assert fit.least_squares(res, np.array([3.0]), [2.0], [10.0]).theta[0] == pytest.approx(2.0, abs=1e-7)
+
+
+def test_null_directions_judged_against_the_largest_curvature():
+    # Columns 1 and 3 collinear (inv fails: the pseudo-inverse), column 2 tiny: its curvature
+    # 5e-14 is under 1e-14 of the largest (500), so it is a null direction (infinite variance).
+    J = np.array([[10.0, 1e-7, 1.0], [20.0, 2e-7, 2.0]])
+    assert np.isinf(fit._covariance(J, np.ones(2), 5)[1, 1])
+    # All curvatures small (largest 5e-4): 1e-16 is 2e-13 of it, not null.
+    J = np.array([[0.01, 1e-8 * np.sqrt(0.2), 0.001], [0.02, 2e-8 * np.sqrt(0.2), 0.002]])
+    assert np.isfinite(fit._covariance(J, np.ones(2), 5)[1, 1])
+
+
+def test_residual_stats_of_small_residuals():
+    assert fit.residual_stats(0.01 * np.array([1.0, -1.0, 1.0, -1.0]))["lag1"] == pytest.approx(-0.75, rel=1e-12)
+
+
+def test_stall_without_constraints_and_within_budget():
+    # No model constraints (least_squares): a flat objective stops after the window.
+    from msplab.identification.fitting import STALL_WINDOW, _Stall
+
+    stall = _Stall(2, 0, budget=100.0)
+    stops = [int(stall.eval([np.zeros(2), 5.0, np.zeros(0), np.zeros(2), np.zeros(0), np.zeros(0)])[0])
+             for _ in range(STALL_WINDOW + 1)]
+    assert stops[-1] == 1 and stall.stalled and not stall.over_budget
+
+
+def test_solver_counts_and_times_are_reported():
+    u, _, y = _first_order()
+    for sol in (_shoot(u, y), _shoot(u, y, covariance=False)):
+        assert sol.iterations >= 1 and 0 < sol.solve_time < 60.0
+    theta = ca.MX.sym("theta", 1)
+    assert 0 < fit.least_squares(ca.Function("r", [theta], [theta - 1.0]), [0.0], [-5.0], [5.0]).solve_time < 60.0
+    # The tolerance is passed to IPOPT: a loose one stops in fewer iterations.
+    assert _shoot(u, y, tol=1e-1).iterations < _shoot(u, y, tol=1e-12).iterations

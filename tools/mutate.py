@@ -64,8 +64,10 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
     "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
     "identification/load.py": ("tests/test_ident_mutation_load.py",),
+    # with one four-state fit that stalls (the stop status, the covariance of a vector z_0)
     "identification/fitting.py": (
         "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
+        "tests/test_ident_mutation_nonlinear.py::test_recovers_the_twin_within_its_errors",
     ),
     "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
     "identification/steps.py": ("tests/test_ident_mutation_steps.py",),
