@@ -113,3 +113,30 @@ def test_offsets_of_a_foreign_rig_within_their_errors(thesis):
         assert abs(estimate - truth) < 4 * std and 0 < std < 0.05, name
     # The random input through those offsets moves the rig: the linear model follows it.
     assert result.linear.fit_percent > 90.0
+
+
+class FastRig(Rig):
+    """As :class:`Rig`, four times faster (0.2 m/s per V): the designs reach their guards."""
+
+    def step(self, u):
+        self.commands.append(np.array(u, float))
+        self.x = self.x + 0.2 * (np.asarray(u, float) - 5.0) * 0.01
+        return self.x.copy()
+
+
+def test_short_stroke_reaches_every_design_and_guard(monkeypatch, thesis):
+    logs = {"ramps": [], "linear": []}
+    monkeypatch.setattr(startup.openloop, "fit_ramps",
+                        lambda log: logs["ramps"].append(log) or FitReport("ramp", {"V_low": 0.45}, {"V_low": 0.01}))
+    monkeypatch.setattr(startup.linearfit, "fit_linear",
+                        lambda log, prior: logs["linear"].append(log) or FitReport("linear", {}, {}))
+    prior = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, stroke=0.5))
+    fitted, _ = startup.startup(FastRig(), prior, cylinders=(1,), random_seconds=20.0)
+    # V_hi not read by the ramps: the prior's stays; V_low from the ramps.
+    assert fitted.cylinders[1].V_hi == thesis.cylinders[1].V_hi and fitted.cylinders[1].V_low == 0.45
+    ramp_log, random_log = logs["ramps"][0], logs["linear"][0]
+    # On a 0.5 m stroke: the ramps start at 7.5 cm and stop 5 cm before the end (0.45 m), the
+    # random input starts at mid-stroke (0.25 m) and is mirrored 15 cm from the ends.
+    assert ramp_log.x[0, 0] == pytest.approx(0.075) and 0.45 < ramp_log.x.max() < 0.45 + 0.05
+    assert random_log.x[0, 0] == pytest.approx(0.25)
+    assert random_log.x.max() < 0.35 + 0.05 and random_log.x.min() > 0.15 - 0.05
