@@ -208,3 +208,55 @@ def test_skipped_steps_and_missing_directions():
     # Reading the offset needs two moving steps in the direction.
     report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.8, 1.1], a=0.3), x0=0.3), V_hi=V_HI)
     assert "V_low not read off the steps: 1 moving step(s): need two to place the 2.5 cm/s offset" in report.warnings
+
+
+def test_step_dict_and_window_start():
+    report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.8, -0.8]) + [(5.0 + V_HI + 0.5, 0.8, 0.0)], x0=0.4), V_HI, V_LOW)
+    first, still = report.extra["steps"][0], report.extra["steps"][-1]
+    assert first["velocity"] == pytest.approx(0.65 * 0.5, rel=st.STEADY_CHANGE) and 0 < first["velocity_std"] < 1e-3
+    # tau = 50 ms: steady well within 10 tau of the switch, long before the hold ends (0.8 s).
+    assert first["steady_from_s"] < 0.5
+    assert still["status"] == "not moving" and still["velocity"] is None and still["steady_from_s"] is None
+    assert still["Kv"] is None and still["u"] is None
+
+
+def test_offset_line_through_the_three_slowest_only():
+    du = np.array([0.9, 0.7, 1.5, 0.8])
+    v = 0.2 * (du - 0.65)
+    v[2] = 0.3  # the fastest off the line (saturating): not used
+    assert st.offset_from_steps(du, v) == pytest.approx(0.775, abs=1e-12)
+    with pytest.raises(ValueError, match="does not grow"):
+        st.offset_from_steps(du[:3], np.full(3, 0.05))
+
+
+def test_fit_steps_options_reach_their_readers():
+    # A log resting at 4 V: segmented about 4 V.
+    u = np.r_[np.full(50, 4.0), np.full(80, 5.5), np.full(50, 4.0)]
+    t = np.arange(len(u)) * 0.01
+    x = 0.5 + 0.1 * np.clip(t - 0.5, 0, 0.8)
+    x = np.round(x / ENCODER_STEP) * ENCODER_STEP
+    report = st.fit_steps(Log(t=t, u_valve=u[:, None], x=x[:, None]), V_hi=0.5, V_low=0.5, rest=4.0)
+    assert report.estimates["Kv_ext"] == pytest.approx(0.1 / 1.0, rel=0.02)
+    # Default stroke 1.2 m (Table B.1): a step into the extended stop is read before 97 % of it.
+    hold = step_log([(6.1, 1.2, 0.3)], x0=0.9, quantise=False)
+    x = np.minimum(hold.x[:, 0], 1.2)
+    report = st.fit_steps(Log(t=hold.t, u_valve=hold.u_valve, x=x[:, None]), V_HI, V_LOW)
+    assert report.estimates["Kv_ext"] == pytest.approx(0.3 / 0.5, rel=st.STEADY_CHANGE)
+
+
+def test_a_short_step_first_does_not_end_the_reading():
+    holds = [(6.5, 0.1, 0.3)] + _holds([0.5, -0.5, 0.8])
+    report = st.fit_steps(step_log(holds, x0=0.4), V_HI, V_LOW)
+    assert [s["status"] for s in report.extra["steps"]] == ["too short", "steady", "steady", "steady"]
+
+
+def test_offsets_read_from_moving_steps_only():
+    # Two moving extending steps and a too-short one: the line through the two.
+    holds = [(5.0 + du, 0.8, 0.4 * (du - 0.55)) for du in (0.62, 0.7)] + [(5.9, 0.1, 0.1)]
+    holds += [(5.0 - du, 0.8, -0.3 * (du - 0.6)) for du in (0.7, 0.9)]
+    report = st.fit_steps(step_log(holds, x0=0.4))
+    assert report.estimates["V_hi"] == pytest.approx(0.6125, abs=3e-3)
+    # No offset in one direction does not stop the other.
+    holds = [(5.0 + 0.7, 0.8, 0.06)] + [(5.0 - du, 0.8, -0.3 * (du - 0.6)) for du in (0.7, 0.9, 1.1)]
+    report = st.fit_steps(step_log(holds, x0=0.4))
+    assert "V_hi" not in report.estimates and "Kv_ret" in report.estimates
