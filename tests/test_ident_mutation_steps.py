@@ -260,3 +260,88 @@ def test_offsets_read_from_moving_steps_only():
     holds = [(5.0 + 0.7, 0.8, 0.06)] + [(5.0 - du, 0.8, -0.3 * (du - 0.6)) for du in (0.7, 0.9, 1.1)]
     report = st.fit_steps(step_log(holds, x0=0.4))
     assert "V_hi" not in report.estimates and "Kv_ret" in report.estimates
+
+
+def test_line_error_with_its_encoder_floor():
+    t = np.arange(40) * 0.01
+    sxx = np.sum((t - t.mean()) ** 2)
+    # Noise-free: the residual variance is floored at one count^2 / 12 (the quantisation's).
+    _, se, _ = st._line(t, 0.5 + 0.1 * t)
+    assert se == pytest.approx(np.sqrt(ENCODER_STEP**2 / 12 / sxx), rel=1e-9)
+    # Noisier than a count: SSR / (n - 2).
+    y = 0.5 + 0.1 * t + 2e-3 * (-1.0) ** np.arange(40)
+    slope, se, resid = st._line(t, y)
+    assert se == pytest.approx(np.sqrt(np.dot(resid, resid) / 38 / sxx), rel=1e-9)
+
+
+def test_window_rules_at_their_limits():
+    t = np.arange(100) * 0.01
+    # Exactly MIN_STEADY (30 samples) of steady motion is a window.
+    assert st.steady_window(t[:30], 0.5 + 0.1 * t[:30], 1.2)[0] == 0
+    # Out and back within 8 counts: not moving (whatever the motion between).
+    assert st.steady_window(t, 0.6 + 0.02 * np.sin(np.pi * t / t[-1]), 1.2) == "not moving"
+    # A jump of 12 counts then a creep of 12 counts/s for 0.6 s (7 counts): not moving, from
+    # any start time (here 10 s into a log).
+    tt = 10.0 + np.arange(70) * 0.01
+    y = 0.6 + ENCODER_STEP * np.where(tt < 10.1, 120 * (tt - 10.0), 12 + 12 * (tt - 10.1))
+    assert st.steady_window(tt, y, 1.2) == "not moving"
+    # At 50 Hz the shortest window is 15 samples: a 0.4 s steady hold (20 samples) is read.
+    t50 = np.arange(20) * 0.02
+    assert st.steady_window(t50, 0.5 + 0.1 * t50, 1.2)[1] == pytest.approx(0.1, rel=1e-9)
+    # Retracting into the stop: only the samples above 3 % of the stroke (36 mm).
+    y = np.maximum(0.1005 - 0.1 * t, 0.0)  # above 36 mm until t = 0.645 s: samples 0-64
+    out = st.steady_window(t, y, 1.2)
+    assert len(out[3]) == 65 - out[0]
+
+
+def test_segments_at_the_ends_of_the_log():
+    # A log that starts and ends inside a hold: both holds are steps.
+    u = np.r_[np.full(30, 6.0), np.full(50, 5.0), np.full(30, 4.0)]
+    log = Log(t=np.arange(110) * 0.01, u_valve=u[:, None], x=np.full((110, 1), 0.6))
+    assert [(s.start, s.stop) for s in st.segment_steps(log)] == [(0, 30), (80, 110)]
+    # Exactly 5 % at rest is enough to be read as a step log.
+    u = np.r_[np.full(25, 5.0), np.full(475, 6.0)]
+    assert len(st.segment_steps(Log(t=np.arange(500) * 0.01, u_valve=u[:, None], x=np.full((500, 1), 0.6)))) == 1
+    # Resting throughout: no hold at all.
+    still = Log(t=np.arange(100) * 0.01, u_valve=np.full((100, 1), 5.0), x=np.full((100, 1), 0.6), source="rest")
+    with pytest.raises(LogError, match="rest: not a step log: 0 valve holds away from 5 V, the longest 0.00 s"):
+        st.segment_steps(still)
+
+
+def test_direction_errors_and_curve_error_from_the_steps():
+    # Extending steps too small past V_hi (u < 0.15 V), retracting ones fine: the retracting K_v stands.
+    holds = _holds([0.1, -0.4, 0.1, -0.7, -1.0])
+    report = st.fit_steps(step_log(holds, x0=0.8), V_HI, V_LOW)
+    assert "Kv_ret" in report.estimates and "Kv_ext" not in report.estimates
+    # Three steps over 0.3 V: a curve; its error at 0.5 V from the per-step K_v (polyfit's covariance).
+    holds = _holds([0.3, -0.3, 0.45, -0.45, 0.6, -0.6], a=0.6, b=0.1)
+    report = st.fit_steps(step_log(holds, x0=0.4), V_HI, V_LOW)
+    steps = [s for s in report.extra["steps"] if s["u"] is not None and s["u"] > 0]
+    coef, cov = np.polyfit([s["u"] for s in steps], [s["Kv"] for s in steps], 1, cov=True)
+    g = np.array([0.5, 1.0])
+    assert "ext" in report.extra["Kv_curve"]
+    assert report.std["Kv_ext"] == pytest.approx(np.sqrt(g @ cov @ g), rel=1e-9)
+    assert report.estimates["Kv_ext"] == pytest.approx(np.polyval(coef, 0.5), rel=1e-12)
+    assert report.residuals["std"] > 0 and report.residuals["max_abs"] < 2 * ENCODER_STEP
+
+
+def test_mean_of_few_steps_and_its_error():
+    # Two steps each way at 0.5 and 0.55 V: their mean; the error the larger of the spread and
+    # the steps' own errors (velocity_std / u), over sqrt 2.
+    report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.55, -0.55], a=0.6, b=0.2), x0=0.5), V_HI, V_LOW)
+    for d, sign in (("ext", 1), ("ret", -1)):
+        steps = [s for s in report.extra["steps"] if s["u"] is not None and np.sign(s["u"]) == sign]
+        kv = np.array([s["Kv"] for s in steps])
+        se = np.array([s["velocity_std"] / abs(s["u"]) for s in steps])
+        assert report.estimates[f"Kv_{d}"] == pytest.approx(kv.mean(), rel=1e-12)
+        assert report.std[f"Kv_{d}"] == pytest.approx(max(kv.std(ddof=1), np.sqrt(np.mean(se**2))) / np.sqrt(2), rel=1e-9)
+        assert report.std[f"Kv_{d}_mean"] == pytest.approx(kv.std(ddof=1), rel=1e-9)
+    # One step in a direction: its own error, no spread.
+    report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.55]), x0=0.5), V_HI, V_LOW)
+    ret = [s for s in report.extra["steps"] if s["u"] is not None and s["u"] < 0][0]
+    assert report.std["Kv_ret"] == pytest.approx(ret["velocity_std"] / abs(ret["u"]), rel=1e-9)
+
+
+def test_retracting_steps_alone():
+    report = st.fit_steps(step_log(_holds([-0.4, -0.7, -1.0]), x0=1.0), V_HI, V_LOW)
+    assert "Kv_ret" in report.estimates and report.estimates["Kv"] == report.estimates["Kv_ret"]
