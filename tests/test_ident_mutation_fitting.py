@@ -229,6 +229,7 @@ def test_shooting_fit_missing_samples_fixed_parameters_and_no_covariance():
     assert held.std[0] < _shoot(u, y).std[0]
     quick = _shoot(u, y, covariance=False)
     assert np.all(np.isnan(quick.cov)) and quick.cov.shape == (3, 3) and quick.residual.size == 0
+    assert quick.status in fit.CONVERGED
     np.testing.assert_allclose(quick.theta, _shoot(u, y).theta, atol=1e-6)
 
 
