@@ -109,6 +109,8 @@ def test_short_log_and_iteration_limit(thesis):
     report = linearfit.fit_linear(linear_log(seconds=2.5), thesis, max_iter=2)
     assert "log is 2.50 s long: shorter than the 3 s this fit needs" in report.warnings
     assert report.status in LIMIT_STATUSES and not report.identified
+    # Both stages ran to the limit: their iterations add up.
+    assert report.iterations == 4
     assert any("stopped at a limit" in r for r in report.reasons)
 
 
