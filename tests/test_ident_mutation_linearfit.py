@@ -41,12 +41,11 @@ def linear_log(seconds=6.0, seed=1, x0=0.6, quantise=True, **truth):
     return Log(t=np.arange(len(u)) * 0.01, u_valve=uv[:, None], x=x[:, None], source="linear")
 
 
-@pytest.fixture(scope="module")
-def fitted(request):
-    from msplab.models.parameters import preset
-
-    prior = preset("thesis")
-    return prior, linearfit.fit_linear(linear_log(), prior)
+@pytest.fixture
+def fitted(thesis):
+    # Function-scoped on purpose: mutation testing maps a test to the code it runs, and a
+    # cached fit would be credited to the first test only (0.6 s per test).
+    return thesis, linearfit.fit_linear(linear_log(), thesis)
 
 
 def test_recovers_the_model_within_its_errors(fitted):

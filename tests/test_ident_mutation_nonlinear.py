@@ -32,8 +32,10 @@ def far_log(far):
     return _log(far)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def report(far_log, thesis):
+    # Function-scoped on purpose: mutation testing maps a test to the code it runs, and a
+    # cached fit would be credited to the first test only (1.3 s per test).
     return nonlinear.fit_nonlinear(far_log, thesis, substeps=1, budget=60.0)
 
 
