@@ -149,3 +149,11 @@ def test_initial_states_read_off_the_record():
     # Short records: an odd window of at most the record (10 samples: 9; 4: the minimum 5 fails).
     assert linearfit._initial_states(y[:10], 0.01).shape == (3, 10)
     assert linearfit._initial_states(y[:7], 0.01).shape == (3, 7)
+
+
+def test_validation_needs_two_held_out_samples(thesis):
+    log = linear_log(seconds=3.0)
+    one = linearfit.fit_linear(log, thesis, validation_fraction=1 / 300, max_iter=2)
+    assert one.extra["samples_validation"] == 1 and one.fit_percent_validation is None
+    two = linearfit.fit_linear(log, thesis, validation_fraction=2 / 300, max_iter=2)
+    assert two.extra["samples_validation"] == 2 and two.fit_percent_validation is not None
