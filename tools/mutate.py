@@ -57,8 +57,23 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
     ),
     "twin.py": ("tests/test_twin.py",),
-    "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
-    "identification/nonlinear.py": ("tests/test_ident_fits.py",),
+    # identification/*: fast covering sets (seconds per mutant); the long fits stay in the suite.
+    "identification/logs.py": ("tests/test_ident_logs.py", "tests/test_ident_mutation_logs.py"),
+    "identification/experiments.py": ("tests/test_ident_mutation_experiments.py",),
+    "identification/realdata.py": ("tests/test_ident_mutation_realdata.py",),
+    "identification/idim.py": ("tests/test_ident_mutation_realdata.py",),
+    "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
+    "identification/load.py": ("tests/test_ident_mutation_load.py",),
+    # with one four-state fit that stalls (the stop status, the covariance of a vector z_0)
+    "identification/fitting.py": (
+        "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
+        "tests/test_ident_mutation_nonlinear.py::test_recovers_the_twin_within_its_errors",
+    ),
+    "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
+    "identification/steps.py": ("tests/test_ident_mutation_steps.py",),
+    "identification/linearfit.py": ("tests/test_ident_mutation_linearfit.py",),
+    "identification/pipeline.py": ("tests/test_ident_mutation_pipeline.py",),
+    "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
 
