@@ -57,7 +57,10 @@ def test_recovers_the_model_within_its_errors(fitted):
         assert 0 < s[name] < 0.005 * truth, name
     assert report.status == "Solve_Succeeded" and report.identified and report.warnings == []
     # 600 samples: the first 400 fitted, the last 200 simulated from the fitted state.
-    assert report.extra == {"samples_fit": 400, "samples_validation": 200}
+    extra = dict(report.extra)
+    # the fitted run's end against the data at the split: within an encoder step on the exact model
+    assert abs(extra.pop("drift_at_split_m")) < ENCODER_STEP
+    assert extra == {"samples_fit": 400, "samples_validation": 200}
     assert report.fit_percent > 99.5 and report.fit_percent_validation > 99.5
     # Residuals of whole encoder counts: about one count / sqrt 12.
     assert report.residuals["std"] == pytest.approx(ENCODER_STEP / np.sqrt(12), rel=0.3)
@@ -96,7 +99,9 @@ def test_errors_describe_the_scatter_over_logs(thesis):
 def test_validation_fraction(thesis):
     log = linear_log(seconds=3.0)
     report = linearfit.fit_linear(log, thesis, validation_fraction=0.0)
-    assert report.fit_percent_validation is None and report.extra == {"samples_fit": 300, "samples_validation": 0}
+    extra = dict(report.extra)
+    assert abs(extra.pop("drift_at_split_m")) < ENCODER_STEP
+    assert report.fit_percent_validation is None and extra == {"samples_fit": 300, "samples_validation": 0}
     for bad in (0.95, -0.1):
         with pytest.raises(ValueError, match=f"validation_fraction = {bad!r} leaves"):
             linearfit.fit_linear(log, thesis, validation_fraction=bad)

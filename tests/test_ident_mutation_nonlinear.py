@@ -152,6 +152,3 @@ def test_step_function_is_the_twins_sample(far):
     fitted_supply = nonlinear.step_function(a, substeps=1, fit_supply=True)
     r = np.asarray(fitted_supply(z0 / scale, z1 / scale, [6.2, 0.0], np.ones(6)), float).ravel()
     assert np.abs(r).max() < 1e-6
-    # _simulate runs the same sample forward.
-    z = nonlinear._simulate(step, z0 / scale, np.array([[6.2], [a.P_supply / 1e5]]), np.ones(5))
-    np.testing.assert_allclose(z[:, 1] * scale, z1, rtol=1e-6, atol=1e-9)

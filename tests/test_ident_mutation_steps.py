@@ -149,7 +149,10 @@ def test_kv_curve_at_half_a_volt():
     assert e["Kv"] == pytest.approx(0.5 * (e["Kv_ext"] + e["Kv_ret"]))
     assert s["Kv"] == pytest.approx(0.5 * np.hypot(s["Kv_ext"], s["Kv_ret"]))
     assert report.extra["offsets_used"] == {"V_hi": V_HI, "V_low": V_LOW}
-    assert report.warnings == [] and report.problems == [] and report.identified
+    # straight-line responses fix no slow mode, so a direction may fall back to its window means
+    # (steps.approach_fit), and says so; nothing else is warned of
+    assert all("is read from the windows' mean velocities" in w for w in report.warnings), report.warnings
+    assert report.problems == [] and report.identified
     assert report.fit_percent > 99.0  # straight lines read through whole encoder counts
     first = report.extra["steps"][0]
     assert first["status"] == "steady" and first["u_valve_V"] == pytest.approx(5.9) and first["u"] == pytest.approx(0.3)
@@ -339,7 +342,9 @@ def test_mean_of_few_steps_and_its_error():
     # One step in a direction: its own error, no spread.
     report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.55]), x0=0.5), V_HI, V_LOW)
     ret = [s for s in report.extra["steps"] if s["u"] is not None and s["u"] < 0][0]
-    assert report.std["Kv_ret"] == pytest.approx(ret["velocity_std"] / abs(ret["u"]), rel=1e-9)
+    # the error of the velocity used: the approach fit's steady one, or the window mean's
+    used = "velocity_inf_std" if report.extra["approach"]["ret"]["velocity"] == "steady" else "velocity_std"
+    assert report.std["Kv_ret"] == pytest.approx(ret[used] / abs(ret["u"]), rel=1e-9)
 
 
 def test_retracting_steps_alone():

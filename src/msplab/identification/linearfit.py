@@ -19,12 +19,14 @@ and sets the effective total volume V_T = 4 kappa P_s A^2 / (M w_n^2) that repro
 fitted w_n through (5.20)-(5.21), so that ``linear_model(params.linear)`` gives back the fitted
 w_n and zeta.
 
-Validation. The held-out tail is simulated from the state at the split that the fitting data
-give: the last encoder reading and its velocity and acceleration by a Savitzky-Golay fit over
-the last 0.2 s before the split (the filter's end window, which sees no held-out sample). The
-output-error trajectory's own end state is not used: it carries the position drift the
-model accumulated over the whole fitting window (reported as ``drift_at_split_m``), which
-would be charged to the held-out part a second time.
+Validation. The held-out tail is simulated from the state at the split: the last encoder
+reading before it, with the fitted run's velocity and acceleration there. The fitted run's
+own end position is not used: it carries the position drift the model accumulated over the
+whole fitting window (reported as ``drift_at_split_m``), which would be charged to the
+held-out part a second time (on the 45 kg Stribeck rig of ``tests/plants.py``, 14.5 mm:
+79 % against 84 %). Its velocity and acceleration are: derivatives read off the quantised
+encoder (a Savitzky-Golay end window) start an exactly-modelled log's tail 2-4 mm/s off,
+which an integrator turns into millimetres (92 % against 99.9 %).
 
 This beta is the linear model's damping, which lumps the valve's flow-pressure damping with
 the piston's viscous friction; it is not the nonlinear model's beta, and w_n is the fit's
@@ -174,7 +176,8 @@ def fit_linear(
     validation = None
     drift = float(x_fit[-1] - y[n_fit - 1])
     if n_fit < N - 1:
-        z_split = z_guess[:, -1]
+        z_split = sol.z[:, -1].copy()
+        z_split[0] = y[n_fit - 1]  # the position read at the split; the fitted run's velocity and acceleration
         z_val = simulate_steps(step, z_split, u[None, n_fit - 1 : N - 1], sol.theta)
         validation = fit_percent(y[n_fit:], z_val[0, 1:])
     warnings += identifiability_warnings(NAMES, theta, std)
