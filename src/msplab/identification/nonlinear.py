@@ -76,6 +76,9 @@ SCALE_FLOOR = {"u_null": 0.1, "u_edge": 0.1, "u_overlap": 0.1, "F_static": 1.0, 
 """Smallest scale (units of the parameter) of a decision variable whose start value is near 0."""
 ROUNDING = 0.5
 """Width over which the fit's stick-slip friction clamp is rounded, N (the model's ``F_round``)."""
+CORRELATED = 3.0
+"""Factor by which white-residual standard errors understate the uncertainty (AR(1) residuals,
+``sqrt((1 + rho) / (1 - rho))``) above which the report warns that the model misses the log."""
 _Z_SCALE = np.array([1.0, 1.0, 1.0e5, 1.0e5])
 
 
@@ -101,6 +104,37 @@ def step_function(params, substeps: int = 5, free=FREE, scale=None, friction: st
     z_scale = ca.DM(_Z_SCALE)
     r = residual(z_new * z_scale, ca.vertcat(z_old * z_scale, u[0], supply, phys[: len(free)]))
     return ca.Function("nonlinear_step", [z_old, z_new, u, th], [r])
+
+
+def correlation_warnings(residuals: dict, est_std: dict) -> list[str]:
+    """A warning when the position residuals are so correlated that the standard errors mislead.
+
+    The Gauss-Newton standard errors assume white residuals. With lag-1 autocorrelation
+    ``rho`` (an AR(1) model of the residuals) they understate the uncertainty by about
+    ``sqrt((1 + rho) / (1 - rho))``; past :data:`CORRELATED` the model does not describe the
+    log to its noise (another valve or friction law than the rig's) and the warning gives the
+    estimates with their standard errors scaled by that factor.
+
+    Parameters
+    ----------
+    residuals : dict
+        :func:`~msplab.identification.fitting.residual_stats` of the position residuals (m).
+    est_std : dict of str to (float, float)
+        Estimate and standard error of each fitted parameter (SI; V for the valve).
+    """
+    rho = residuals.get("lag1", float("nan"))
+    if not np.isfinite(rho) or rho <= 0:
+        return []
+    factor = float(np.sqrt((1.0 + rho) / max(1.0 - rho, 1e-12)))
+    if factor < CORRELATED:
+        return []
+    scaled = ", ".join(f"{n} {v:.4g} +- {factor * e:.2g}" for n, (v, e) in est_std.items())
+    return [
+        f"the position residuals are correlated (lag-1 autocorrelation {rho:.3f}, RMS "
+        f"{1e3 * residuals['std']:.3g} mm against the encoder's {1e3 * ENCODER_STEP / np.sqrt(12.0):.3g} mm): "
+        f"the model does not describe this log to its noise, so the standard errors understate the "
+        f"uncertainty about {factor:.0f} times and a bias of that size can hide in the estimates; scaled: {scaled}"
+    ]
 
 
 def fit_nonlinear(
@@ -251,6 +285,8 @@ def fit_nonlinear(
 
     x_fit = sol.z[0, ::substeps]
     fit = fit_percent(y[:n_fit], x_fit)
+    residuals = residual_stats(y[:n_fit] - x_fit)
+    warnings += correlation_warnings(residuals, est_std={n: (values[names.index(n)], std[names.index(n)]) for n in names_theta})
     validation = None
     if n_fit < N - 1:
         z_val = simulate_steps(step, sol.z[:, -1], inputs(n_fit - 1, N - 1), sol.theta)
@@ -280,7 +316,7 @@ def fit_nonlinear(
         std={n: float(std[names.index(n)]) for n in report_names},
         fit_percent=fit,
         fit_percent_validation=validation,
-        residuals=residual_stats(y[:n_fit] - x_fit),
+        residuals=residuals,
         iterations=iterations,
         solve_time=solve_time,
         warnings=warnings,

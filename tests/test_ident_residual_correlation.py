@@ -1,0 +1,38 @@
+"""The nonlinear fit's warning that correlated residuals make its standard errors mislead."""
+
+import numpy as np
+import pytest
+
+from msplab.identification.fitting import residual_stats
+from msplab.identification.nonlinear import CORRELATED, correlation_warnings
+
+
+def _ar1(rho: float, n: int = 20000, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    e = rng.normal(0.0, 1e-4, n)
+    r = np.empty(n)
+    r[0] = e[0]
+    for k in range(1, n):
+        r[k] = rho * r[k - 1] + e[k]
+    return r
+
+
+def test_white_residuals_give_no_warning():
+    assert correlation_warnings(residual_stats(_ar1(0.0)), {"Cv": (1e-3, 1e-5)}) == []
+
+
+def test_ar1_residuals_scale_the_standard_errors_by_the_ar1_factor():
+    # AR(1) with rho = 0.95: the variance of a mean is (1 + rho) / (1 - rho) = 39 times the
+    # white one, so the standard errors are sqrt(39) = 6.24 times too small.
+    stats = residual_stats(_ar1(0.95))
+    assert stats["lag1"] == pytest.approx(0.95, abs=0.01)
+    (warning,) = correlation_warnings(stats, {"P_supply": (9.35e5, 4.6e3)})
+    factor = np.sqrt((1 + stats["lag1"]) / (1 - stats["lag1"]))
+    assert factor > CORRELATED
+    assert "understate the uncertainty about 6 times" in warning
+    assert f"P_supply 9.35e+05 +- {factor * 4.6e3:.2g}" in warning
+
+
+def test_mildly_correlated_residuals_give_no_warning():
+    # rho = 0.75 (the foreign rigs' 6 s logs): factor 2.6, under CORRELATED.
+    assert correlation_warnings(residual_stats(_ar1(0.75)), {"Cv": (1e-3, 1e-5)}) == []
