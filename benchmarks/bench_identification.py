@@ -11,9 +11,10 @@ own; above it, the process time is the figure to compare). The nonlinear fit's e
 (one node per sample, rootfinder inside) is not kept, so there is no baseline ratio here: its
 figures are in ``msplab.identification.nonlinear``'s docstring and the README.
 
-Run: ``.venv/bin/python benchmarks/bench_identification.py``.
+Run: ``.venv/bin/python benchmarks/bench_identification.py [--nonlinear-seconds S] [--auto-only]``.
 """
 
+import argparse
 import dataclasses
 import os
 import sys
@@ -41,8 +42,10 @@ def _timed(fun, *args, **kwargs):
     return out, wall, f"{wall:.1f} s wall, {cpu:.1f} s process, load {os.getloadavg()[0]:.1f}"
 
 
-def _auto(name: str, log, prior, stroke: float) -> None:
-    result, total, timing = _timed(pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS)
+def _auto(name: str, log, prior, stroke: float, seconds: float) -> None:
+    result, total, timing = _timed(
+        pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS, nonlinear_seconds=seconds
+    )
     stages = ", ".join(
         f"{r.method} {r.solve_time:.1f} s ({r.iterations} it, validation "
         f"{r.fit_percent_validation if r.fit_percent_validation is not None else float('nan'):.1f} %)"
@@ -52,12 +55,18 @@ def _auto(name: str, log, prior, stroke: float) -> None:
     nl = [r for r in result.stages if r.method == "nonlinear"]
     within = all(r.solve_time <= r.extra["budget_s"] + 5.0 for r in nl)
     budgets = ", ".join(f"budget {r.extra['budget_s']:g} s, status {r.status}" for r in nl)
-    print(f"auto pipeline on {name}: {timing} [{stages}]; identified: {result.identified}; "
+    print(f"auto pipeline on {name}, nonlinear window {seconds:g} s: {timing} [{stages}]; identified: {result.identified}; "
           f"target < {AUTO_TARGET:g} s {verdict}; nonlinear stage within its printed budget "
           f"({budgets}): {within}")
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--nonlinear-seconds", type=float, default=pipeline.NONLINEAR_SECONDS,
+                        help="window the auto pipeline's nonlinear stage fits, s (default %(default)s)")
+    parser.add_argument("--auto-only", action="store_true", help="skip the single linear and nonlinear fits")
+    args = parser.parse_args()
+    seconds = args.nonlinear_seconds
     thesis = preset("thesis")
     a = thesis.actuator
     far = dataclasses.replace(thesis, actuator=dataclasses.replace(
@@ -66,20 +75,20 @@ def main() -> None:
     plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=1), 1000.0, seed=2)
     log, _, timing = _timed(experiments.run, experiments.random_control(60.0, 0.59, 0.78, seed=3), plant)
     print(f"60 s log on the twin: {timing}")
-    for name, fit in (("linear", linearfit.fit_linear), ("nonlinear", nonlinear.fit_nonlinear)):
+    for name, fit in () if args.auto_only else (("linear", linearfit.fit_linear), ("nonlinear", nonlinear.fit_nonlinear)):
         report, _, timing = _timed(fit, log, thesis)
         print(
             f"{name:>9} fit of 60 s (40 s fitted): {timing}, {report.solve_time:.2f} s in IPOPT, "
             f"{report.iterations} iterations, fit {report.fit_percent:.1f} %, "
             f"validation {report.fit_percent_validation:.1f} %"
         )
-    _auto("the far twin (60 s, pressures logged)", log, thesis, a.stroke)
+    _auto("the far twin (60 s, pressures logged)", log, thesis, a.stroke, seconds)
     rig = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=1)
     V_hi, V_low = plants.key_offsets(rig)
     foreign = experiments.run(
         experiments.random_control(60.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=rig.stroke), rig, stroke=rig.stroke
     )
-    _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke)
+    _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke, seconds)
 
 
 if __name__ == "__main__":
