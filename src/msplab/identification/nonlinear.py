@@ -26,8 +26,16 @@ random levels it creeps, and over a minute the creep biases C_v and the friction
 that stick. The step matters for friction: the Moreau law's sticking impulse M v / h scales
 with h, so the model must step as the data's source does (h = 5 ms biased F_coulomb by +20 %
 to +56 % on a twin log made at 2 ms). Longer windows are harder: over the 15 s window of a
-60 s log IPOPT can cycle across stick/slip corners (objective within 0.3 %, constraint
-violation 1e-2) until its budget, which the report then says.
+60 s log IPOPT can cycle (objective within 0.3 %, constraint violation 1e-2) until its
+budget, which the report then says. That is not the clamp's corner alone: a homotopy that
+solves with the clamp rounded over 5 N (or 10 N, then 2 N) and warm-starts the 0.5 N fit from
+it was measured on the heavy Stribeck rig of ``tests/plants.py`` (15 s window) and its wide
+stages stop at 300 iterations too (supply 9.35 bar either way, against 8.5), so it is not
+kept. There the model does not describe the log to its noise (position residuals 0.5 mm RMS
+against the encoder's 0.03 mm, lag-1 autocorrelation near 1: another valve law, ISO 6358,
+and another friction law than the model's), and the Gauss-Newton standard errors, which
+assume white residuals, are far too small (P_supply +- 0.05 bar, 0.85 bar off);
+:func:`correlation_warnings` says so in the report.
 
 Measurements: position (weight 1 / encoder resolution) and, when the log has them, both chamber
 pressures (weight 1 / ``pressure_sigma``). From position alone the friction forces barely
@@ -191,7 +199,9 @@ def fit_nonlinear(
     starts : int
         Most starts of a multi-start: the first from ``params``; while a start fails (its solver
         neither converges nor runs out of budget) the next scales C_v and the friction forces
-        by 0.7, then 1.4; the best objective is kept.
+        by 0.7, then 1.4. A converged start is kept over one that stopped unconverged (whose
+        iterate need not satisfy the model's steps, so its objective is no comparison); among
+        starts alike in that, the best objective.
 
     Returns
     -------
@@ -272,8 +282,9 @@ def fit_nonlinear(
         )
         objective = 0.5 * float(np.dot(trial.residual, trial.residual)) if trial.residual.size else np.inf
         tried.append({"start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations})
-        if sol is None or objective < best_objective:
-            sol, best_objective = trial, objective
+        rank = (trial.status not in CONVERGED, objective)
+        if sol is None or rank < best_rank:
+            sol, best_rank = trial, rank
         if trial.status in CONVERGED or trial.status == OVER_BUDGET:
             break
     iterations = sum(t["iterations"] for t in tried)
