@@ -31,11 +31,12 @@ budget, which the report then says. That is not the clamp's corner alone: a homo
 solves with the clamp rounded over 5 N (or 10 N, then 2 N) and warm-starts the 0.5 N fit from
 it was measured on the heavy Stribeck rig of ``tests/plants.py`` (15 s window) and its wide
 stages stop at 300 iterations too (supply 9.35 bar either way, against 8.5), so it is not
-kept. There the model does not describe the log to its noise (position residuals 0.5 mm RMS
-against the encoder's 0.03 mm, lag-1 autocorrelation near 1: another valve law, ISO 6358,
+kept. There the model does not describe the log to its noise (position residuals 1.8 mm RMS
+against the encoder's 0.11 mm, lag-1 autocorrelation 0.99: another valve law, ISO 6358,
 and another friction law than the model's), and the Gauss-Newton standard errors, which
-assume white residuals, are far too small (P_supply +- 0.05 bar, 0.85 bar off);
-:func:`correlation_warnings` says so in the report.
+assume white residuals, are far too small (P_supply 9.34 +- 0.05 bar against 8.5);
+:func:`correlation_warnings` says so in the report, with the errors scaled 13 times
+(+- 0.58 bar).
 
 Measurements: position (weight 1 / encoder resolution) and, when the log has them, both chamber
 pressures (weight 1 / ``pressure_sigma``). From position alone the friction forces barely
