@@ -60,6 +60,10 @@ def test_recovers_the_model_within_its_errors(fitted):
     extra = dict(report.extra)
     # the fitted run's end against the data at the split: within an encoder step on the exact model
     assert abs(extra.pop("drift_at_split_m")) < ENCODER_STEP
+    # the validation's start: the reading at the split (sample 399), the fitted run's v and a
+    x_split, v_split, _ = extra.pop("state_at_split")
+    true_x = linear_log(quantise=False).x[:, 0]
+    assert x_split == linear_log().x[399, 0] and abs(v_split - np.gradient(true_x, 0.01)[399]) < 0.01
     assert extra == {"samples_fit": 400, "samples_validation": 200}
     assert report.fit_percent > 99.5 and report.fit_percent_validation > 99.5
     # Residuals of whole encoder counts: about one count / sqrt 12.
@@ -101,6 +105,7 @@ def test_validation_fraction(thesis):
     report = linearfit.fit_linear(log, thesis, validation_fraction=0.0)
     extra = dict(report.extra)
     assert abs(extra.pop("drift_at_split_m")) < ENCODER_STEP
+    extra.pop("state_at_split")
     assert report.fit_percent_validation is None and extra == {"samples_fit": 300, "samples_validation": 0}
     for bad in (0.95, -0.1):
         with pytest.raises(ValueError, match=f"validation_fraction = {bad!r} leaves"):

@@ -175,9 +175,9 @@ def fit_linear(
     fit = fit_percent(y[:n_fit], x_fit)
     validation = None
     drift = float(x_fit[-1] - y[n_fit - 1])
+    z_split = sol.z[:, -1].copy()
+    z_split[0] = y[n_fit - 1]  # the position read at the split; the fitted run's velocity and acceleration
     if n_fit < N - 1:
-        z_split = sol.z[:, -1].copy()
-        z_split[0] = y[n_fit - 1]  # the position read at the split; the fitted run's velocity and acceleration
         z_val = simulate_steps(step, z_split, u[None, n_fit - 1 : N - 1], sol.theta)
         validation = fit_percent(y[n_fit:], z_val[0, 1:])
     warnings += identifiability_warnings(NAMES, theta, std)
@@ -201,7 +201,8 @@ def fit_linear(
         solve_time=sol.solve_time,
         warnings=warnings,
         params=fitted,
-        extra={"samples_fit": n_fit, "samples_validation": N - n_fit, "drift_at_split_m": drift},
+        extra={"samples_fit": n_fit, "samples_validation": N - n_fit, "drift_at_split_m": drift,
+               "state_at_split": [float(v) for v in z_split * _Z_SCALE]},
         bounds={name: (float(lo), float(hi)) for name, lo, hi in zip(NAMES, lb * _THETA_SCALE, ub * _THETA_SCALE)},
         status=sol.status,
         problems=solver_problems(sol.status, sol.iterations),
