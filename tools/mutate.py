@@ -56,11 +56,21 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/test_ship.py", "-k",
         "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
     ),
-    "twin.py": ("tests/test_twin.py",),
+    # the compiled sample and its cache (msplab.compiled) are the twin's own path
+    "twin.py": ("tests/test_twin.py", "tests/test_compiled.py"),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
+
+SETTINGS: dict[str, dict] = {
+    # The twin keeps the sample Functions it built (twin._SAMPLES). mutmut's default "fork"
+    # forks every mutant from the process that ran the clean tests, whose memo holds the
+    # unmutated Functions, so a mutant of the model's construction would never be built.
+    # The fork server forks mutants from a process that only collected the tests.
+    "twin.py": {"process_isolation": "forkserver"},
+}
+"""Module -> ``[tool.mutmut]`` settings of its own, over the shared ones."""
 
 STATUSES = ("killed", "survived", "timeout", "no_tests", "suspicious", "skipped", "segfault", "not_checked")
 """mutmut's verdicts as written to ``mutmut-cicd-stats.json``."""
@@ -91,6 +101,7 @@ def workdir(module: str) -> Path:
     mutmut = dict(project["tool"]["mutmut"])
     mutmut["only_mutate"] = [f"src/msplab/{module}"]
     mutmut["pytest_add_cli_args_test_selection"] = list(TARGETS[module])
+    mutmut.update(SETTINGS.get(module, {}))
     where = OUT / module.replace("/", "__").removesuffix(".py")
     where.mkdir(parents=True, exist_ok=True)
     for name in ("src", "tests"):
@@ -105,7 +116,8 @@ def run(module: str, max_children: int) -> None:
     """Run mutmut on ``module`` in its directory (niced: the machine is shared)."""
     where = workdir(module)
     mutmut = Path(sys.executable).parent / "mutmut"
-    env = {**os.environ, "MPLBACKEND": "Agg"}
+    # compiled CasADi libraries of the mutants (msplab.compiled) kept in the run directory
+    env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache")}
     print(f"mutate: mutmut on {module} with {' '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
     with open(where / "mutmut.log", "w") as log:
         subprocess.run(
