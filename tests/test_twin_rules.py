@@ -78,14 +78,15 @@ def test_readings_are_position_plus_the_seeds_noise_without_frame_loss(thesis):
         assert y == pytest.approx(expected, abs=1e-12)
 
 
-def test_identification_sample_is_the_twins_sample(thesis):
+@pytest.mark.parametrize("friction", ["stick-slip", "smooth"])
+def test_identification_sample_is_the_twins_sample(thesis, friction):
     # actuator_sample (what identification shoots with) is the twin's own sample with the
     # supply pressure as an input and the free parameters as theta: at the set's values it
-    # gives the twin's next state, on the virtual machine, to round-off.
+    # gives the next state of the twin with the same friction law, to round-off.
     a = thesis.actuator
     free = ("F_static", "Cv", "mass")
-    sample = twin.actuator_sample(a, free)
-    tw = twin.single(thesis, compiled=False)
+    sample = twin.actuator_sample(a, free, friction=friction)
+    tw = twin.single(thesis, compiled=False, friction=friction)
     z = tw.initial_state(0.5)
     theta = [a.F_static, a.Cv, a.mass_piston + a.mass_load]
     for u in (5.0, 6.2, 3.9):
@@ -127,3 +128,25 @@ def test_platform_takes_the_given_cylinders_and_single_its_own_supply(thesis):
     assert twin.single(thesis).supply is None and twin.single(thesis).n_states == 4
     with pytest.raises(TypeError, match="supply"):
         twin.single(thesis, supply=thesis.supply)
+
+
+def test_each_sample_of_a_run_follows_from_the_one_before(thesis):
+    # The run's rule, sample by sample: z[k+1] is the sample from z[k] (h = 10 ms here)
+    # when its Newton residual is within tolerance, else the ten-times-finer sample. A full
+    # opening into the end stop makes some coarse samples fail; every sample is re-derived
+    # from its predecessor with the twin's own sample Functions.
+    tw = twin.single(thesis, substeps=1)
+    u = np.full(300, 10.0)
+    r = tw.simulate(u, 0.6)
+    z = np.column_stack([r.x[:, 0], r.xdot[:, 0], r.p_A[:, 0], r.p_B[:, 0]])
+    redone = 0
+    for k in range(len(u)):
+        coarse, err = tw._step(z[k], u[k : k + 1], tw._theta)
+        if err[0] > 1e-6:
+            redone += 1
+            expected, err = tw._step_fine(z[k], u[k : k + 1], tw._theta)
+            assert err[0] <= 1e-6
+        else:
+            expected = coarse
+        np.testing.assert_allclose(z[k + 1] / twin._SCALE, expected / twin._SCALE, rtol=0, atol=1e-12)
+    assert redone >= 1
