@@ -1,10 +1,11 @@
 """The twin's own rules (``msplab.twin``) one at a time: what mutation testing showed
 ``test_twin.py`` and ``test_compiled.py`` left open.
 
-Expected values come from Table 7.1 (the per-cylinder offsets), the documented models of
-the encoder (the count nearest the true position plus Gaussian noise from the seeded
+Expected values come from the documented models of the encoder (the count nearest the true position plus Gaussian noise from the seeded
 generator) and of the state layout (x, xdot, p_A, p_B per actuator, then the line), and
-from a finite-difference derivative of the sample for its AD sensitivities.
+from a finite-difference derivative of the sample for its AD sensitivities, and from the
+run's rule (a sample whose Newton residual exceeds the tolerance is redone with ten times
+the substeps). The cylinders' offsets and the refused arguments: tests/test_twin_setup.py.
 """
 
 import dataclasses
@@ -14,41 +15,6 @@ import numpy as np
 import pytest
 
 from msplab import twin
-from msplab.models.parameters import preset
-
-TABLE_7_1 = ((0.74, 0.58), (0.5, 0.55), (0.55, 0.78))
-"""Table 7.1: V_hi, V_low of cylinders 1, 2, 3 (V)."""
-TABLE_B_2 = (0.59, 0.78)
-"""Table B.2: V_hi, V_low of the single actuator (V), the set's ``control``."""
-
-
-def test_cylinder_valve_edges_move_by_table_7_1_offsets(thesis):
-    # The valve opens at 5 + u_null + u_overlap (extending) and 5 + u_null - u_overlap
-    # (retracting), to first order (msplab.models.valve). Cylinder i's edges move from the
-    # single actuator's by its offsets' differences: the upper edge up by V_hi,i - 0.59, the
-    # lower edge down by V_low,i - 0.78; the other parameters are the set's own.
-    base = thesis.actuator
-    cylinders = twin.cylinder_actuators(thesis)
-    assert len(cylinders) == 3
-    for act, (v_hi, v_low) in zip(cylinders, TABLE_7_1):
-        upper = act.u_null + act.u_overlap - (base.u_null + base.u_overlap)
-        lower = (base.u_null - base.u_overlap) - (act.u_null - act.u_overlap)
-        assert upper == pytest.approx(v_hi - TABLE_B_2[0], abs=1e-12)
-        assert lower == pytest.approx(v_low - TABLE_B_2[1], abs=1e-12)
-        assert dataclasses.replace(act, u_overlap=base.u_overlap, u_null=base.u_null) == base
-
-
-def test_cylinder_overlap_does_not_go_negative(thesis):
-    # A set whose own offsets (0.9 V both ways) exceed its 0.74 V overlap, and a cylinder
-    # that opens at once (offsets 0): the shift would give an overlap of 0.74 - 0.9 < 0;
-    # the valve gets none (a negative overlap is no valve), the null offset still moves.
-    control = dataclasses.replace(thesis.control, V_hi=0.9, V_low=0.9)
-    instant = dataclasses.replace(thesis.cylinders[0], V_hi=0.0, V_low=0.0)
-    params = dataclasses.replace(thesis, control=control, cylinders=(instant, *thesis.cylinders[1:]))
-    first, second, _ = twin.cylinder_actuators(params)
-    assert first.u_overlap == 0.0
-    assert first.u_null == pytest.approx(thesis.actuator.u_null, abs=1e-12)  # (-0.9 + 0.9) / 2
-    assert second.u_overlap == pytest.approx(thesis.actuator.u_overlap + 0.5 * (0.5 - 0.9 + 0.55 - 0.9), abs=1e-12)
 
 
 def test_platform_step_reads_the_three_positions(thesis):
@@ -78,15 +44,14 @@ def test_readings_are_position_plus_the_seeds_noise_without_frame_loss(thesis):
         assert y == pytest.approx(expected, abs=1e-12)
 
 
-@pytest.mark.parametrize("friction", ["stick-slip", "smooth"])
-def test_identification_sample_is_the_twins_sample(thesis, friction):
+def test_identification_sample_is_the_twins_sample(thesis):
     # actuator_sample (what identification shoots with) is the twin's own sample with the
     # supply pressure as an input and the free parameters as theta: at the set's values it
-    # gives the next state of the twin with the same friction law, to round-off.
+    # gives the twin's next state, on the virtual machine, to round-off.
     a = thesis.actuator
     free = ("F_static", "Cv", "mass")
-    sample = twin.actuator_sample(a, free, friction=friction)
-    tw = twin.single(thesis, compiled=False, friction=friction)
+    sample = twin.actuator_sample(a, free)
+    tw = twin.single(thesis, compiled=False)
     z = tw.initial_state(0.5)
     theta = [a.F_static, a.Cv, a.mass_piston + a.mass_load]
     for u in (5.0, 6.2, 3.9):
@@ -131,10 +96,9 @@ def test_platform_takes_the_given_cylinders_and_single_its_own_supply(thesis):
 
 
 def test_each_sample_of_a_run_follows_from_the_one_before(thesis):
-    # The run's rule, sample by sample: z[k+1] is the sample from z[k] (h = 10 ms here)
-    # when its Newton residual is within tolerance, else the ten-times-finer sample. A full
-    # opening into the end stop makes some coarse samples fail; every sample is re-derived
-    # from its predecessor with the twin's own sample Functions.
+    # z[k+1] is the sample from z[k] (h = 10 ms here) when its Newton residual is within
+    # tolerance, else the ten-times-finer sample. A full opening into the end stop makes
+    # some coarse samples fail; every sample is re-derived from its predecessor.
     tw = twin.single(thesis, substeps=1)
     u = np.full(300, 10.0)
     r = tw.simulate(u, 0.6)
@@ -150,3 +114,45 @@ def test_each_sample_of_a_run_follows_from_the_one_before(thesis):
             expected = coarse
         np.testing.assert_allclose(z[k + 1] / twin._SCALE, expected / twin._SCALE, rtol=0, atol=1e-12)
     assert redone >= 1
+
+
+def test_identification_sample_under_smooth_friction(thesis):
+    # actuator_sample with friction="smooth" is the smooth-friction twin's sample (the
+    # stick-slip one: above); the two laws differ from rest, so the
+    # law is not the default's in disguise.
+    a = thesis.actuator
+    z = twin.single(thesis).initial_state(0.5)
+    smooth = twin.actuator_sample(a, (), friction="smooth")
+    sticky = twin.actuator_sample(a, ())
+    tw = twin.single(thesis, compiled=False, friction="smooth")
+    for u in (5.0, 5.7, 4.1):
+        tw.reset(z)
+        tw.step(u)
+        z_next = np.asarray(smooth(z, [u, a.P_supply], [])[0]).ravel()
+        np.testing.assert_allclose(z_next / twin._SCALE, tw.state / twin._SCALE, rtol=0, atol=1e-9)
+    z_smooth = np.asarray(smooth(z, [5.7, a.P_supply], [])[0]).ravel()
+    z_sticky = np.asarray(sticky(z, [5.7, a.P_supply], [])[0]).ravel()
+    assert abs(z_smooth[1] - z_sticky[1]) > 1e-6
+
+
+def test_initial_state_is_at_rest_in_balance(thesis):
+    # initial_state: each piston at its x0, at rest, with pressures that balance its load
+    # (5.16); the shared line starts at its source pressure. The balance is checked by the
+    # dynamics: with smooth friction (no force at rest) and a sealed closed valve, a piston
+    # out of balance would accelerate; this one stays within a micrometre for 0.5 s.
+    tw = twin.platform(thesis)
+    z = tw.initial_state([0.2, 0.6, 1.0])
+    assert z.shape == (13,) and tw.n_states == 13
+    np.testing.assert_array_equal(z[[0, 4, 8]], [0.2, 0.6, 1.0])
+    np.testing.assert_array_equal(z[[1, 5, 9]], 0.0)
+    assert z[12] == thesis.supply.P_source
+    assert np.all(z[[2, 6, 10]] > z[[3, 7, 11]])  # chamber A carries the load
+    tw.reset()
+    np.testing.assert_array_equal(tw.state[[0, 4, 8]], 0.6)  # the documented default x0
+    sealed = dataclasses.replace(thesis.actuator, leak_fraction=0.0, u_edge=0.0)
+    one = twin.Twin([sealed], friction="smooth")
+    r = one.simulate(np.full(50, 5.0 + sealed.u_null), one.initial_state(0.3))
+    assert np.abs(r.x[:, 0] - 0.3).max() < 1e-6
+    # the same run from a state whose chamber B is 0.1 bar off balance moves (the check can fail)
+    off = one.initial_state(0.3) + np.array([0.0, 0.0, 0.0, 1.0e4])
+    assert np.abs(one.simulate(np.full(50, 5.0 + sealed.u_null), off).x[:, 0] - 0.3).max() > 1e-4

@@ -57,7 +57,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
     ),
     # the compiled sample and its cache (msplab.compiled) are the twin's own path
-    "twin.py": ("tests/test_twin.py", "tests/test_twin_rules.py", "tests/test_compiled.py"),
+    "twin.py": ("tests/test_twin.py", "tests/test_twin_rules.py", "tests/test_twin_setup.py", "tests/test_compiled.py"),
     "identification/startup.py": ("tests/test_ident_fits.py", "tests/test_hw_interface.py"),
     "identification/nonlinear.py": ("tests/test_ident_fits.py",),
 }
