@@ -442,6 +442,27 @@ def test_rig_takes_the_given_parameter_set():
     assert TwinRig("thesis", silent=(2,)).present == (1, 3)  # either slave can be silent
 
 
+def test_rig_twin_is_built_from_the_given_set_and_options():
+    # The rig's plant is the twin of its own parameter set (the platform's cylinders from
+    # its Table 7.1 offsets, the single actuator its own) with the twin options passed on.
+    import dataclasses
+
+    from msplab.models.parameters import preset
+
+    thesis = preset("thesis")
+    other = dataclasses.replace(
+        thesis, actuator=dataclasses.replace(thesis.actuator, mass_load=thesis.actuator.mass_load + 5.0),
+        cylinders=tuple(dataclasses.replace(c, V_hi=c.V_hi + 0.02) for c in thesis.cylinders),
+    )
+    rig = TwinRig(other, noise_std=1e-4, quantise=False, seed=3)
+    assert rig.plant.actuators == twin.cylinder_actuators(other) != twin.cylinder_actuators(thesis)
+    assert (rig.plant.noise_std, rig.plant.quantise, rig.plant.seed) == (1e-4, False, 3)
+    assert rig.plant.supply == other.supply
+    single = TwinRig(other, cylinders=1, frame_loss=0.2, substeps=4)
+    assert single.plant.actuators == (other.actuator,) and single.plant.actuators[0] != thesis.actuator
+    assert (single.plant.frame_loss, single.plant.substeps, single.plant.supply) == (0.2, 4, None)
+
+
 def test_first_frames_and_counters_after_arming():
     n = node()
     first = n.report(0, 0, 0).signals
