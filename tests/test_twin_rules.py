@@ -156,3 +156,27 @@ def test_initial_state_is_at_rest_in_balance(thesis):
     # the same run from a state whose chamber B is 0.1 bar off balance moves (the check can fail)
     off = one.initial_state(0.3) + np.array([0.0, 0.0, 0.0, 1.0e4])
     assert np.abs(one.simulate(np.full(50, 5.0 + sealed.u_null), off).x[:, 0] - 0.3).max() > 1e-4
+
+
+def test_a_sample_that_fails_even_finer_is_named(thesis, monkeypatch):
+    # When the ten-times-finer redo fails too, simulate() raises TwinError naming the sample
+    # and its time (k * 10 ms), and step() says only that the step did not converge. The
+    # finer sample is replaced by one that never converges; the first coarse failure of a
+    # full opening into the end stop (h = 10 ms) is then the sample named.
+    tw = twin.single(thesis, substeps=1)
+    fine = tw._step_fine
+    monkeypatch.setattr(tw, "_step_fine", lambda *args: (fine(*args)[0], np.array([1.0])))
+    u = np.full(300, 10.0)
+    z, first = tw.initial_state(0.6), None
+    for k in range(len(u)):
+        z, err = (np.array(v, copy=True) for v in tw._step(z, u[k : k + 1], tw._theta))
+        if err[0] > 1e-6:
+            first = k
+            break
+    assert first is not None and first > 0
+    with pytest.raises(twin.TwinError, match=rf"at sample {first} \(t = {first * 0.01:.2f} s\) \(residual"):
+        tw.simulate(u, 0.6)
+    tw.reset(0.6)
+    with pytest.raises(twin.TwinError, match=r"^implicit step did not converge \(residual"):
+        for v in u:
+            tw.step(v)

@@ -329,7 +329,7 @@ class Twin:
             if err[0] <= _RESIDUAL_TOL:
                 return z_next.copy()
         raise TwinError(
-            f"implicit step did not converge{where} (residual {float(err):.3g}) "
+            f"implicit step did not converge{where} (residual {float(err[0]):.3g}) "
             f"at u_valve = {u} V, state {z}"
         )
 
