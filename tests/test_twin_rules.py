@@ -180,3 +180,17 @@ def test_a_sample_that_fails_even_finer_is_named(thesis, monkeypatch):
     with pytest.raises(twin.TwinError, match=r"^implicit step did not converge \(residual"):
         for v in u:
             tw.step(v)
+
+
+def test_a_run_leaves_the_twin_at_its_end(thesis):
+    # simulate() "leaves the twin at its end": its state is the run's last row, and steps
+    # after it continue the run as if it had been one longer run.
+    u = 5.0 + 1.2 * np.sin(np.arange(80) * 0.1)
+    tw = twin.single(thesis)
+    r = tw.simulate(u[:50], 0.5)
+    z_end = np.array([r.x[-1, 0], r.xdot[-1, 0], r.p_A[-1, 0], r.p_B[-1, 0]])
+    np.testing.assert_array_equal(tw.state, z_end)
+    after = [tw.step(v)[0] for v in u[50:]]
+    whole = twin.single(thesis).simulate(u, 0.5)
+    np.testing.assert_allclose(after, whole.y[51:, 0], atol=1e-12)
+    assert np.ptp(whole.x[50:, 0]) > 10 * twin.ENCODER_STEP  # the second part moves
