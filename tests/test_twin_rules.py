@@ -194,3 +194,18 @@ def test_a_run_leaves_the_twin_at_its_end(thesis):
     whole = twin.single(thesis).simulate(u, 0.5)
     np.testing.assert_allclose(after, whole.y[51:, 0], atol=1e-12)
     assert np.ptp(whole.x[50:, 0]) > 10 * twin.ENCODER_STEP  # the second part moves
+
+
+def test_platform_result_columns_are_each_cylinders_states(thesis):
+    # TwinResult's (N + 1, 3) arrays take cylinder i's x, xdot, p_A, p_B from state entries
+    # 4i .. 4i + 3 (the line pressure, entry 12, is p_supply): checked on the first row
+    # (initial_state) and the last (the state the run leaves), with three different commands.
+    tw = twin.platform(thesis)
+    u = np.column_stack([np.full(40, 6.5), np.full(40, 5.0), np.full(40, 3.5)])
+    z0 = tw.initial_state([0.3, 0.6, 0.9])
+    r = tw.simulate(u, z0)
+    for row, z in ((0, z0), (-1, tw.state)):
+        for name, offset in (("x", 0), ("xdot", 1), ("p_A", 2), ("p_B", 3)):
+            np.testing.assert_array_equal(getattr(r, name)[row], z[offset : 12 : 4], err_msg=name)
+        assert r.p_supply[row] == z[12]
+    assert len({round(float(p), 1) for p in r.p_A[-1]}) == 3  # three different cylinders' pressures
