@@ -209,3 +209,45 @@ def test_platform_result_columns_are_each_cylinders_states(thesis):
             np.testing.assert_array_equal(getattr(r, name)[row], z[offset : 12 : 4], err_msg=name)
         assert r.p_supply[row] == z[12]
     assert len({round(float(p), 1) for p in r.p_A[-1]}) == 3  # three different cylinders' pressures
+
+
+def test_a_force_accelerates_piston_and_load_together(thesis):
+    # (5.16), Newton's second law: without friction and with the valve sealed shut, 0.1 bar
+    # more in chamber A than the balance (31.2 N) gives the moving mass M = m_piston + m_load
+    # (20 + 10 kg) xdot = F t after one 10 ms sample: 10.4 mm/s. The chambers' compression
+    # over the 0.05 mm travelled takes about 0.5 % of the force; 1 % is allowed.
+    a = dataclasses.replace(
+        thesis.actuator, mass_load=10.0, beta=0.0, F_static=0.0, F_coulomb=0.0, leak_fraction=0.0, u_edge=0.0
+    )
+    tw = twin.Twin([a], friction="smooth")
+    z0 = tw.initial_state(0.6) + np.array([0.0, 0.0, 1.0e4, 0.0])
+    r = tw.simulate(np.full(1, 5.0 + a.u_null), z0)
+    expected = 1.0e4 * a.area_A * 0.01 / (a.mass_piston + a.mass_load)
+    assert r.xdot[1, 0] == pytest.approx(expected, rel=0.01)
+
+
+def test_without_the_shared_line_the_cylinders_are_independent(thesis):
+    # On separate constant supplies the three cylinders do not interact: each moves as the
+    # single-actuator twin of its own parameters under its own commands (stick-slip, end
+    # stops and all), to round-off.
+    t = np.arange(200) * 0.01
+    u = np.column_stack([5.0 + 1.2 * np.sin(2.0 * t + k) for k in range(3)])
+    plat = twin.platform(thesis, shared_supply=False).simulate(u, [0.3, 0.6, 0.9])
+    for i, act in enumerate(twin.cylinder_actuators(thesis)):
+        alone = twin.Twin([act]).simulate(u[:, i], [0.3, 0.6, 0.9][i])
+        for name in ("x", "xdot"):
+            np.testing.assert_allclose(getattr(plat, name)[:, i], getattr(alone, name)[:, 0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(plat.p_A[:, i], alone.p_A[:, 0], rtol=0, atol=1e-3)
+
+
+def test_the_shared_line_slows_every_cylinder(thesis):
+    # On the shared line the valves see the line's pressure, which falls while all three
+    # draw: each cylinder extends less in 0.4 s with the valves open than on its own
+    # constant 7 bar (the valve's flow grows with its upstream pressure, (5.2)): 81 % of
+    # the travel at this commit, with the line 18 % down.
+    u = np.full((40, 3), 7.5)
+    shared = twin.platform(thesis).simulate(u, 0.1)
+    own = twin.platform(thesis, shared_supply=False).simulate(u, 0.1)
+    assert shared.p_supply.min() < 0.95 * thesis.supply.P_source
+    travel_shared, travel_own = shared.x[-1] - 0.1, own.x[-1] - 0.1
+    assert np.all(travel_own > 0) and np.all(travel_shared < 0.9 * travel_own)
