@@ -251,3 +251,22 @@ def test_the_shared_line_slows_every_cylinder(thesis):
     assert shared.p_supply.min() < 0.95 * thesis.supply.P_source
     travel_shared, travel_own = shared.x[-1] - 0.1, own.x[-1] - 0.1
     assert np.all(travel_own > 0) and np.all(travel_shared < 0.9 * travel_own)
+
+
+@pytest.mark.parametrize(
+    "build, name",
+    [
+        (lambda p: twin.platform(p), "twin_3_shared_stick_slip_5"),
+        (lambda p: twin.platform(p, shared_supply=False, friction="smooth"), "twin_3_own_smooth_5"),
+        (lambda p: twin.single(p, substeps=4), "twin_1_own_stick_slip_4"),
+    ],
+)
+def test_sample_functions_are_named_for_their_structure(thesis, build, name):
+    # The sample's name (the compiled library's file name and entry point in the cache,
+    # msplab.compiled) says which model it is: actuators, supply, friction law, substeps;
+    # the finer redo is the same model with ten times the substeps. Inputs and outputs by name.
+    tw = build(thesis)
+    fine = name.rsplit("_", 1)[0] + f"_{10 * int(name.rsplit('_', 1)[1])}"
+    assert (tw._sample.name(), tw._sample_fine.name()) == (name, fine)
+    assert tw._sample.name_in() == ["z", "u_valve", "theta"]
+    assert tw._sample.name_out() == ["z_next", "residual"]
