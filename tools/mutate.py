@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tomllib
@@ -144,12 +145,55 @@ def summary(module: str) -> dict | None:
     return counts
 
 
+def check(module: str, names: list[str], pytest_args: list[str]) -> int:
+    """Run the module's current test files against named mutants of its last run.
+
+    For tests written after a run to kill its survivors: each mutant is activated as mutmut
+    does (``MUTANT_UNDER_TEST``, the run's mutated copy of ``src`` first on the path) and the
+    tests run without mutmut, so the run's verdicts stay as measured. The tests are run on
+    the run's unmutated copy first: a test that fails there proves nothing about a mutant.
+
+    Returns
+    -------
+    int
+        0 if every named mutant is killed, 1 if one survives or the unmutated copy fails.
+    """
+    where = OUT / module.replace("/", "__").removesuffix(".py")
+    if not (where / "mutants" / "src").is_dir():
+        print(f"mutate: {module} was never run (no {where / 'mutants'})", file=sys.stderr)
+        return 1
+    env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache"),
+           "PYTHONPATH": str(where / "mutants" / "src")}
+    command = ["nice", "-n", "15", sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+               *TARGETS[module], *pytest_args]
+    status = 0
+    for name in ["", *names]:
+        result = subprocess.run(command, cwd=ROOT, env={**env, "MUTANT_UNDER_TEST": name}, capture_output=True, text=True)
+        if not name:
+            if result.returncode != 0:
+                print(f"mutate: the tests fail on {module}'s unmutated copy:\n{result.stdout[-2000:]}", file=sys.stderr)
+                return 1
+            continue
+        verdict = {0: "survived", 1: "killed"}.get(result.returncode, f"pytest exit {result.returncode}")
+        status |= verdict != "killed"
+        print(f"{name}: {verdict}", flush=True)
+    return status
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help=f"modules under src/msplab (default: all of {', '.join(TARGETS)})")
     parser.add_argument("--summary", action="store_true", help="only print the summary of the last runs")
     parser.add_argument("--max-children", type=int, default=2, help="parallel mutant runs (default 2)")
+    parser.add_argument("--check", nargs="+", metavar="MUTANT",
+                        help="run the current tests of the one module given against these mutants of its last run")
+    parser.add_argument("--pytest-args", default="", help="extra pytest arguments of --check (one string)")
     args = parser.parse_args(argv)
+    if args.check:
+        if len(args.modules) != 1 or args.modules[0] not in TARGETS:
+            print(f"mutate: --check takes one module of: {', '.join(TARGETS)}", file=sys.stderr)
+            return 2
+        return check(args.modules[0], args.check, shlex.split(args.pytest_args))
     modules = args.modules or list(TARGETS)
     for module in modules:
         if module not in TARGETS:
