@@ -95,11 +95,12 @@ def test_platform_takes_the_given_cylinders_and_single_its_own_supply(thesis):
         twin.single(thesis, supply=thesis.supply)
 
 
-def test_each_sample_of_a_run_follows_from_the_one_before(thesis):
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "vm"])
+def test_each_sample_of_a_run_follows_from_the_one_before(thesis, compiled):
     # z[k+1] is the sample from z[k] (h = 10 ms here) when its Newton residual is within
     # tolerance, else the ten-times-finer sample. A full opening into the end stop makes
     # some coarse samples fail; every sample is re-derived from its predecessor.
-    tw = twin.single(thesis, substeps=1)
+    tw = twin.single(thesis, substeps=1, compiled=compiled)
     u = np.full(300, 10.0)
     r = tw.simulate(u, 0.6)
     z = np.column_stack([r.x[:, 0], r.xdot[:, 0], r.p_A[:, 0], r.p_B[:, 0]])
