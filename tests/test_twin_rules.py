@@ -271,3 +271,11 @@ def test_sample_functions_are_named_for_their_structure(thesis, build, name):
     assert (tw._sample.name(), tw._sample_fine.name()) == (name, fine)
     assert tw._sample.name_in() == ["z", "u_valve", "theta"]
     assert tw._sample.name_out() == ["z_next", "residual"]
+
+
+def test_identification_sample_is_named_as_documented(thesis):
+    # actuator_sample's docstring: sample(z[4], u[2], theta) -> (z_next[4], residual).
+    sample = twin.actuator_sample(thesis.actuator, ("Cv",))
+    assert sample.name() == "sample"
+    assert (sample.name_in(), sample.name_out()) == (["z", "u", "theta"], ["z_next", "residual"])
+    assert [sample.size1_in(i) for i in range(3)] == [4, 2, 1] and sample.size1_out(0) == 4
