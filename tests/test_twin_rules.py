@@ -279,3 +279,41 @@ def test_identification_sample_is_named_as_documented(thesis):
     assert sample.name() == "sample"
     assert (sample.name_in(), sample.name_out()) == (["z", "u", "theta"], ["z_next", "residual"])
     assert [sample.size1_in(i) for i in range(3)] == [4, 2, 1] and sample.size1_out(0) == 4
+
+
+def test_lost_frames_follow_the_seeds_draws(thesis):
+    # frame_loss: from the second reading on, reading k is lost (the previous one repeated)
+    # when the seeded generator's next uniform draw is below frame_loss; without encoder
+    # noise nothing else draws from it. The piston moves (6.5 V), so a fresh reading differs.
+    seed, p = 5, 0.4
+    tw = twin.single(thesis, quantise=False, seed=seed, frame_loss=p)
+    tw.reset(0.2)
+    y = np.array([tw.step(6.5)[0] for _ in range(200)])
+    rng = np.random.default_rng(seed)
+    expected = rng.random(199) < p
+    np.testing.assert_array_equal(np.diff(y) == 0, expected)
+
+
+def test_virtual_machine_twins_keep_their_own_supply_line(thesis):
+    # On the virtual machine the line's values are baked into the sample: a twin with a
+    # 20 l reservoir is another model than the thesis's line, even after the thesis's was
+    # built in this process (compiled, they are inputs of one library).
+    from msplab.models.parameters import Parameters, SupplyParameters
+
+    u = np.full((40, 3), 7.5)
+    bare = twin.platform(thesis, compiled=False).simulate(u, 0.1).p_supply.min()
+    buffered = Parameters(supply=SupplyParameters(reservoir_volume=0.02), actuator=thesis.actuator)
+    tank = twin.platform(buffered, compiled=False).simulate(u, 0.1).p_supply.min()
+    assert tank > bare + 0.05e5
+    assert twin.single(thesis, compiled=False)._sample.class_name() == "MXFunction"  # not compiled
+
+
+def test_commands_in_range_pass_and_the_first_bad_one_is_named(thesis):
+    # [0, 10] V is closed at both ends; integer volts are volts; the error names the first
+    # command outside the range, not one at an end of it.
+    tw = twin.single(thesis)
+    r = tw.simulate(np.array([0, 10, 5, 5]), 0.6)
+    assert r.u_valve.dtype == float and r.u_valve[:, 0].tolist() == [0.0, 10.0, 5.0, 5.0]
+    with pytest.raises(ValueError, match=r"u_valve\[4, 0\] = -0.1 V"):
+        tw.simulate(np.array([0.0, 10.0, 0.5, 9.99, -0.1]))
+    assert tw.initial_state()[0] == 0.6  # the documented default x0
