@@ -295,3 +295,32 @@ def test_reference_error_names_the_sample_time():
     ctrl = make_controller("slmc")
     with pytest.raises(ControllerError, match=r"SLMC.step at t = 0.25 s: reference r\[0\] = nan"):
         ctrl.step(0.25, 0.6, np.array([math.nan]))
+
+
+def test_lag_matched_phi_on_another_set():
+    """The lag phi/(V c1 K_v) + c2/c1 is the single actuator's when phi_i = phi V_i / V
+    (c1, c2 and K_v cancel), worked out by hand: on a set with its own single-actuator phi
+    (123) and gain (V = 4 V), and cylinder gains 2, 5 and 4 V, phi_i = 61.5, 153.75 and 123.
+    The rest of the design is that set's (its linear model's c1), with the overrides given."""
+    import dataclasses
+
+    thesis = preset("thesis")
+    gains = (2.0, 5.0, 4.0)
+    other = dataclasses.replace(
+        thesis,
+        control=dataclasses.replace(thesis.control, phi=123.0, V=4.0),
+        cylinders=tuple(dataclasses.replace(c, V=v) for c, v in zip(thesis.cylinders, gains)),
+        linear=dataclasses.replace(thesis.linear, mass=30.0),
+    )
+    c1 = linear_model(other.linear).wn ** 2
+    assert c1 != pytest.approx(linear_model(thesis.linear).wn ** 2)
+    for i, v in enumerate(gains):
+        s = SLMC.lag_matched(other, cylinder=i, w1=33.0).settings
+        assert s.phi == pytest.approx(123.0 * v / 4.0, rel=1e-12)
+        assert (s.c1, s.V, s.w1) == (pytest.approx(c1, rel=1e-12), v, 33.0)
+    with pytest.raises(ControllerError, match=r"^SLMC cylinder = 3"):
+        SLMC.lag_matched(other, cylinder=3)
+    with pytest.raises(ControllerError, match=r"^SLMC cylinder = 3"):
+        SLMC.from_params(other, cylinder=3)
+    with pytest.raises(ControllerError, match=r"^SLMC\.step at t = 0.02 s: measured position y = nan"):
+        SLMC.from_params(other).step(0.02, math.nan, np.array([0.6]))

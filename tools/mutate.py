@@ -146,7 +146,7 @@ def summary(module: str) -> dict | None:
 
 
 def check(module: str, names: list[str], pytest_args: list[str]) -> int:
-    """Run the module's current test files against named mutants of its last run.
+    """Run the module's current test files (or ``pytest_args``) against named mutants of its last run.
 
     For tests written after a run to kill its survivors: each mutant is activated as mutmut
     does (``MUTANT_UNDER_TEST``, the run's mutated copy of ``src`` first on the path) and the
@@ -165,7 +165,7 @@ def check(module: str, names: list[str], pytest_args: list[str]) -> int:
     env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache"),
            "PYTHONPATH": str(where / "mutants" / "src")}
     command = ["nice", "-n", "15", sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-               *TARGETS[module], *pytest_args]
+               *(pytest_args or TARGETS[module])]
     status = 0
     for name in ["", *names]:
         result = subprocess.run(command, cwd=ROOT, env={**env, "MUTANT_UNDER_TEST": name}, capture_output=True, text=True)
@@ -187,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-children", type=int, default=2, help="parallel mutant runs (default 2)")
     parser.add_argument("--check", nargs="+", metavar="MUTANT",
                         help="run the current tests of the one module given against these mutants of its last run")
-    parser.add_argument("--pytest-args", default="", help="extra pytest arguments of --check (one string)")
+    parser.add_argument("--pytest-args", default="",
+                        help="pytest arguments of --check instead of the module's test files (one string)")
     args = parser.parse_args(argv)
     if args.check:
         if len(args.modules) != 1 or args.modules[0] not in TARGETS:
