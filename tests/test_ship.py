@@ -474,3 +474,21 @@ def test_peak_enhancement_defaults_to_3_3():
     a = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1))
     b = ship_synth.sea_components(2.0, 8.0, np.random.default_rng(1), gamma=3.3)
     np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_jonswap_both_sides_of_the_peak_and_dnvs_default_gamma():
+    """DNV-RP-C205 (3.5.5): S_J = A_g S_PM g^exp(-(w - wp)^2 / (2 s^2 wp^2)), A_g = 1 - 0.287 ln g,
+    s = 0.07 below the peak and 0.09 above it; g = 3.3 when none is given (the default of both
+    jonswap and sea_components). Worked out here at 0.9 wp and 1.1 wp for Hs 3 m, Tp 10 s."""
+    hs, tp, g = 3.0, 10.0, 3.3
+    wp = 2 * math.pi / tp
+    for ratio, s in ((0.9, 0.07), (1.1, 0.09)):
+        w = ratio * wp
+        pm = 5.0 / 16.0 * hs**2 * wp**4 / w**5 * math.exp(-1.25 / ratio**4)
+        expected = (1 - 0.287 * math.log(g)) * pm * g ** math.exp(-((ratio - 1) ** 2) / (2 * s**2))
+        assert float(ship_synth.jonswap(np.array([w]), hs, tp)[0]) == pytest.approx(expected, rel=1e-12)
+    rng = np.random.default_rng
+    default = ship_synth.sea_components(hs, tp, rng(2))
+    explicit = ship_synth.sea_components(hs, tp, rng(2), gamma=3.3)
+    for a, b in zip(default, explicit):
+        np.testing.assert_array_equal(a, b)
