@@ -93,6 +93,11 @@ def _table(name: str, values: dict) -> str:
     return f"[{name}]\n" + "".join(f"{key} = {_toml_value(v)}\n" for key, v in values.items())
 
 
+def rundir(module: str) -> Path:
+    """The directory of ``module``'s runs, ``out/mutate/<module>``."""
+    return OUT / module.replace("/", "__").removesuffix(".py")
+
+
 def workdir(module: str) -> Path:
     """The run directory of ``module`` (created with its links and pyproject.toml)."""
     if module not in TARGETS:
@@ -103,7 +108,7 @@ def workdir(module: str) -> Path:
     mutmut["only_mutate"] = [f"src/msplab/{module}"]
     mutmut["pytest_add_cli_args_test_selection"] = list(TARGETS[module])
     mutmut.update(SETTINGS.get(module, {}))
-    where = OUT / module.replace("/", "__").removesuffix(".py")
+    where = rundir(module)
     where.mkdir(parents=True, exist_ok=True)
     for name in ("src", "tests"):
         link = where / name
@@ -129,7 +134,7 @@ def run(module: str, max_children: int) -> None:
 
 def summary(module: str) -> dict | None:
     """``{status: count, ..., "percent_killed": ...}`` of the last run on ``module`` (None: never run)."""
-    where = OUT / module.replace("/", "__").removesuffix(".py")
+    where = rundir(module)
     if not (where / "mutants").is_dir():
         return None
     mutmut = Path(sys.executable).parent / "mutmut"
@@ -158,7 +163,7 @@ def check(module: str, names: list[str], pytest_args: list[str]) -> int:
     int
         0 if every named mutant is killed, 1 if one survives or the unmutated copy fails.
     """
-    where = OUT / module.replace("/", "__").removesuffix(".py")
+    where = rundir(module)
     if not (where / "mutants" / "src").is_dir():
         print(f"mutate: {module} was never run (no {where / 'mutants'})", file=sys.stderr)
         return 1
