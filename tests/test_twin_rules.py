@@ -1,11 +1,14 @@
 """The twin's own rules (``msplab.twin``) one at a time: what mutation testing showed
 ``test_twin.py`` and ``test_compiled.py`` left open.
 
-Expected values come from the documented models of the encoder (the count nearest the true position plus Gaussian noise from the seeded
-generator) and of the state layout (x, xdot, p_A, p_B per actuator, then the line), and
-from a finite-difference derivative of the sample for its AD sensitivities, and from the
-run's rule (a sample whose Newton residual exceeds the tolerance is redone with ten times
-the substeps). The cylinders' offsets and the refused arguments: tests/test_twin_setup.py.
+Expected values come from the documented models: the encoder (the count nearest the true
+position plus Gaussian noise and lost frames from the seeded generator), the state layout
+(x, xdot, p_A, p_B per actuator, then the line) and the run's rule (a sample whose Newton
+residual exceeds the tolerance is redone with ten times the substeps); from physics worked
+out by hand (Newton's law (5.16), independent cylinders on separate supplies, a falling
+supply slowing the flow (5.2)); and from a finite-difference derivative of the sample for
+its AD sensitivities. The cylinders' offsets and the refused arguments:
+tests/test_twin_setup.py.
 """
 
 import dataclasses
