@@ -490,30 +490,37 @@ def test_first_frames_and_counters_after_arming():
     assert [nd.V_low for nd in rig.nodes] == [c.V_low for c in rig.params.cylinders]
 
 
-def test_estop_after_the_sample_was_integrated_closes_it_from_its_start():
+@pytest.mark.parametrize("silent", [(), (3,)])
+def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent):
     # A real-time node integrates its sample at the end of the command window; an
     # EmergencyStop that arrives after that closes the valve on receipt, so the rig integrates
     # the sample again from its start with the e-stopped valves closed (thesis 4.1.1: the
     # e-stop closes every valve). Expected: the twin stepped from the same start with 5 V.
-    rig = TwinRig("thesis")
+    # An e-stop inside the window (before the integration) changes no integrated sample.
+    rig = TwinRig("thesis", silent=silent, x0=0.4)
+    rig.deliver(Frame("EmergencyStop", None, {"source": 0}))  # before the first sample: nothing to redo
+    assert len(rig.history.valve) == 0
     for n in rig.nodes:
         n.handle(Frame("NodeCommand", n.node, {"command": 1, "argument": 0, "seq": 0}), -1)
-    rig.begin_tick()
-    start = rig.plant.state
-    for n in rig.nodes:
-        rig.deliver(Frame("ValveCommand", n.node, {"valve_voltage": 7.0, "seq": 0}))
-    rig.end_tick()
+    for seq in (1, 2):
+        rig.begin_tick()
+        for n in rig.present:
+            rig.deliver(Frame("ValveCommand", n, {"valve_voltage": 7.0, "seq": seq}))
+        if seq == 2:
+            before = rig.plant.state
+            rig.deliver(Frame("EmergencyStop", None, {"source": 0}))  # inside the window
+            np.testing.assert_array_equal(rig.plant.state, before)
+            np.testing.assert_array_equal(rig.history.valve[-1], [dac_voltage(7.0)] * len(rig.present) + [5.0] * len(silent))
+            for n in rig.present:  # re-armed (which clears the e-stop), commanded open again
+                rig.deliver(Frame("NodeCommand", n, {"command": 1, "argument": 0, "seq": 1}))
+                rig.deliver(Frame("ValveCommand", n, {"valve_voltage": 7.0, "seq": 3}))
+        start = rig.plant.state
+        rig.end_tick()
     opened = rig.plant.state
     rig.deliver(Frame("EmergencyStop", None, {"source": 0}))
     closed = twin.platform("thesis")
     closed.reset(start)
     closed.step(np.full(3, 5.0))
     np.testing.assert_allclose(rig.plant.state, closed.state, rtol=0, atol=1e-9)
-    assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0]
-    assert np.abs(opened[1:12:4]).max() > 1e-4  # the open sample had moved the pistons
-    # an e-stop before the next sample is integrated changes no integrated sample
-    rig.begin_tick()
-    before = rig.plant.state
-    rig.deliver(Frame("EmergencyStop", None, {"source": 0}))
-    np.testing.assert_array_equal(rig.plant.state, before)
-    assert len(rig.history.valve) == 1
+    assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0] and len(rig.history.valve) == 2
+    assert np.abs(opened[1:12:4][: len(rig.present)]).max() > 1e-4  # the open sample had moved the pistons
