@@ -491,7 +491,8 @@ def test_first_frames_and_counters_after_arming():
 
 
 @pytest.mark.parametrize("silent", [(), (3,)])
-def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent):
+@pytest.mark.parametrize("samples", [1, 2])
+def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent, samples):
     # A real-time node integrates its sample at the end of the command window; an
     # EmergencyStop that arrives after that closes the valve on receipt, so the rig integrates
     # the sample again from its start with the e-stopped valves closed (thesis 4.1.1: the
@@ -502,7 +503,7 @@ def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent):
     assert len(rig.history.valve) == 0
     for n in rig.nodes:
         n.handle(Frame("NodeCommand", n.node, {"command": 1, "argument": 0, "seq": 0}), -1)
-    for seq in (1, 2):
+    for seq in range(1, samples + 1):
         rig.begin_tick()
         for n in rig.present:
             rig.deliver(Frame("ValveCommand", n, {"valve_voltage": 7.0, "seq": seq}))
@@ -522,5 +523,5 @@ def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent):
     closed.reset(start)
     closed.step(np.full(3, 5.0))
     np.testing.assert_allclose(rig.plant.state, closed.state, rtol=0, atol=1e-9)
-    assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0] and len(rig.history.valve) == 2
+    assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0] and len(rig.history.valve) == samples
     assert np.abs(opened[1:12:4][: len(rig.present)]).max() > 1e-4  # the open sample had moved the pistons
