@@ -442,6 +442,27 @@ def test_rig_takes_the_given_parameter_set():
     assert TwinRig("thesis", silent=(2,)).present == (1, 3)  # either slave can be silent
 
 
+def test_rig_twin_is_built_from_the_given_set_and_options():
+    # The rig's plant is the twin of its own parameter set (the platform's cylinders from
+    # its Table 7.1 offsets, the single actuator its own) with the twin options passed on.
+    import dataclasses
+
+    from msplab.models.parameters import preset
+
+    thesis = preset("thesis")
+    other = dataclasses.replace(
+        thesis, actuator=dataclasses.replace(thesis.actuator, mass_load=thesis.actuator.mass_load + 5.0),
+        cylinders=tuple(dataclasses.replace(c, V_hi=c.V_hi + 0.02) for c in thesis.cylinders),
+    )
+    rig = TwinRig(other, noise_std=1e-4, quantise=False, seed=3)
+    assert rig.plant.actuators == twin.cylinder_actuators(other) != twin.cylinder_actuators(thesis)
+    assert (rig.plant.noise_std, rig.plant.quantise, rig.plant.seed) == (1e-4, False, 3)
+    assert rig.plant.supply == other.supply
+    single = TwinRig(other, cylinders=1, frame_loss=0.2, substeps=4)
+    assert single.plant.actuators == (other.actuator,) and single.plant.actuators[0] != thesis.actuator
+    assert (single.plant.frame_loss, single.plant.substeps, single.plant.supply) == (0.2, 4, None)
+
+
 def test_first_frames_and_counters_after_arming():
     n = node()
     first = n.report(0, 0, 0).signals
@@ -467,3 +488,40 @@ def test_first_frames_and_counters_after_arming():
     assert m.index_pulse is True
     rig = TwinRig("thesis")
     assert [nd.V_low for nd in rig.nodes] == [c.V_low for c in rig.params.cylinders]
+
+
+@pytest.mark.parametrize("silent", [(), (3,)])
+@pytest.mark.parametrize("samples", [1, 2])
+def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent, samples):
+    # A real-time node integrates its sample at the end of the command window; an
+    # EmergencyStop that arrives after that closes the valve on receipt, so the rig integrates
+    # the sample again from its start with the e-stopped valves closed (thesis 4.1.1: the
+    # e-stop closes every valve). Expected: the twin stepped from the same start with 5 V.
+    # An e-stop inside the window (before the integration) changes no integrated sample.
+    rig = TwinRig("thesis", silent=silent, x0=0.4)
+    rig.deliver(Frame("EmergencyStop", None, {"source": 0}))  # before the first sample: nothing to redo
+    assert len(rig.history.valve) == 0
+    for n in rig.nodes:
+        n.handle(Frame("NodeCommand", n.node, {"command": 1, "argument": 0, "seq": 0}), -1)
+    for seq in range(1, samples + 1):
+        rig.begin_tick()
+        for n in rig.present:
+            rig.deliver(Frame("ValveCommand", n, {"valve_voltage": 7.0, "seq": seq}))
+        if seq == 2:
+            before = rig.plant.state
+            rig.deliver(Frame("EmergencyStop", None, {"source": 0}))  # inside the window
+            np.testing.assert_array_equal(rig.plant.state, before)
+            np.testing.assert_array_equal(rig.history.valve[-1], [dac_voltage(7.0)] * len(rig.present) + [5.0] * len(silent))
+            for n in rig.present:  # re-armed (which clears the e-stop), commanded open again
+                rig.deliver(Frame("NodeCommand", n, {"command": 1, "argument": 0, "seq": 1}))
+                rig.deliver(Frame("ValveCommand", n, {"valve_voltage": 7.0, "seq": 3}))
+        start = rig.plant.state
+        rig.end_tick()
+    opened = rig.plant.state
+    rig.deliver(Frame("EmergencyStop", None, {"source": 0}))
+    closed = twin.platform("thesis")
+    closed.reset(start)
+    closed.step(np.full(3, 5.0))
+    np.testing.assert_allclose(rig.plant.state, closed.state, rtol=0, atol=1e-9)
+    assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0] and len(rig.history.valve) == samples
+    assert np.abs(opened[1:12:4][: len(rig.present)]).max() > 1e-4  # the open sample had moved the pistons

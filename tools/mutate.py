@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tomllib
@@ -56,7 +57,8 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/test_ship.py", "-k",
         "synthesis or jonswap or variance or response or quantisation or hs_measured or sea_ or particulars or synthesise",
     ),
-    "twin.py": ("tests/test_twin.py",),
+    # the compiled sample and its cache (msplab.compiled) are the twin's own path
+    "twin.py": ("tests/test_twin.py", "tests/test_twin_rules.py", "tests/test_twin_setup.py", "tests/test_compiled.py"),
     # identification/*: fast covering sets (seconds per mutant); the long fits stay in the suite.
     "identification/logs.py": ("tests/test_ident_logs.py", "tests/test_ident_mutation_logs.py"),
     "identification/experiments.py": ("tests/test_ident_mutation_experiments.py",),
@@ -76,6 +78,15 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py",),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
+
+SETTINGS: dict[str, dict] = {
+    # The twin keeps the sample Functions it built (twin._SAMPLES). mutmut's default "fork"
+    # forks every mutant from the process that ran the clean tests, whose memo holds the
+    # unmutated Functions, so a mutant of the model's construction would never be built.
+    # The fork server forks mutants from a process that only collected the tests.
+    "twin.py": {"process_isolation": "forkserver"},
+}
+"""Module -> ``[tool.mutmut]`` settings of its own, over the shared ones."""
 
 STATUSES = ("killed", "survived", "timeout", "no_tests", "suspicious", "skipped", "segfault", "not_checked")
 """mutmut's verdicts as written to ``mutmut-cicd-stats.json``."""
@@ -97,6 +108,11 @@ def _table(name: str, values: dict) -> str:
     return f"[{name}]\n" + "".join(f"{key} = {_toml_value(v)}\n" for key, v in values.items())
 
 
+def rundir(module: str) -> Path:
+    """The directory of ``module``'s runs, ``out/mutate/<module>``."""
+    return OUT / module.replace("/", "__").removesuffix(".py")
+
+
 def workdir(module: str) -> Path:
     """The run directory of ``module`` (created with its links and pyproject.toml)."""
     if module not in TARGETS:
@@ -106,7 +122,8 @@ def workdir(module: str) -> Path:
     mutmut = dict(project["tool"]["mutmut"])
     mutmut["only_mutate"] = [f"src/msplab/{module}"]
     mutmut["pytest_add_cli_args_test_selection"] = list(TARGETS[module])
-    where = OUT / module.replace("/", "__").removesuffix(".py")
+    mutmut.update(SETTINGS.get(module, {}))
+    where = rundir(module)
     where.mkdir(parents=True, exist_ok=True)
     for name in ("src", "tests"):
         link = where / name
@@ -120,7 +137,8 @@ def run(module: str, max_children: int) -> None:
     """Run mutmut on ``module`` in its directory (niced: the machine is shared)."""
     where = workdir(module)
     mutmut = Path(sys.executable).parent / "mutmut"
-    env = {**os.environ, "MPLBACKEND": "Agg"}
+    # compiled CasADi libraries of the mutants (msplab.compiled) kept in the run directory
+    env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache")}
     print(f"mutate: mutmut on {module} with {' '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
     with open(where / "mutmut.log", "w") as log:
         subprocess.run(
@@ -131,7 +149,7 @@ def run(module: str, max_children: int) -> None:
 
 def summary(module: str) -> dict | None:
     """``{status: count, ..., "percent_killed": ...}`` of the last run on ``module`` (None: never run)."""
-    where = OUT / module.replace("/", "__").removesuffix(".py")
+    where = rundir(module)
     if not (where / "mutants").is_dir():
         return None
     mutmut = Path(sys.executable).parent / "mutmut"
@@ -147,12 +165,56 @@ def summary(module: str) -> dict | None:
     return counts
 
 
+def check(module: str, names: list[str], pytest_args: list[str]) -> int:
+    """Run the module's current test files (or ``pytest_args``) against named mutants of its last run.
+
+    For tests written after a run to kill its survivors: each mutant is activated as mutmut
+    does (``MUTANT_UNDER_TEST``, the run's mutated copy of ``src`` first on the path) and the
+    tests run without mutmut, so the run's verdicts stay as measured. The tests are run on
+    the run's unmutated copy first: a test that fails there proves nothing about a mutant.
+
+    Returns
+    -------
+    int
+        0 if every named mutant is killed, 1 if one survives or the unmutated copy fails.
+    """
+    where = rundir(module)
+    if not (where / "mutants" / "src").is_dir():
+        print(f"mutate: {module} was never run (no {where / 'mutants'})", file=sys.stderr)
+        return 1
+    env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache"),
+           "PYTHONPATH": str(where / "mutants" / "src")}
+    command = ["nice", "-n", "15", sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+               *(pytest_args or TARGETS[module])]
+    status = 0
+    for name in ["", *names]:
+        result = subprocess.run(command, cwd=ROOT, env={**env, "MUTANT_UNDER_TEST": name}, capture_output=True, text=True)
+        if not name:
+            if result.returncode != 0:
+                print(f"mutate: the tests fail on {module}'s unmutated copy:\n{result.stdout[-2000:]}", file=sys.stderr)
+                return 1
+            continue
+        verdict = {0: "survived", 1: "killed"}.get(result.returncode, f"pytest exit {result.returncode}")
+        status |= verdict != "killed"
+        print(f"{name}: {verdict}", flush=True)
+    return status
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help=f"modules under src/msplab (default: all of {', '.join(TARGETS)})")
     parser.add_argument("--summary", action="store_true", help="only print the summary of the last runs")
     parser.add_argument("--max-children", type=int, default=2, help="parallel mutant runs (default 2)")
+    parser.add_argument("--check", nargs="+", metavar="MUTANT",
+                        help="run the current tests of the one module given against these mutants of its last run")
+    parser.add_argument("--pytest-args", default="",
+                        help="pytest arguments of --check instead of the module's test files (one string)")
     args = parser.parse_args(argv)
+    if args.check:
+        if len(args.modules) != 1 or args.modules[0] not in TARGETS:
+            print(f"mutate: --check takes one module of: {', '.join(TARGETS)}", file=sys.stderr)
+            return 2
+        return check(args.modules[0], args.check, shlex.split(args.pytest_args))
     modules = args.modules or list(TARGETS)
     for module in modules:
         if module not in TARGETS:
