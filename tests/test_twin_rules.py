@@ -47,41 +47,57 @@ def test_readings_are_position_plus_the_seeds_noise_without_frame_loss(thesis):
         assert y == pytest.approx(expected, abs=1e-12)
 
 
-def test_identification_sample_is_the_twins_sample(thesis):
-    # actuator_sample (what identification shoots with) is the twin's own sample with the
-    # supply pressure as an input and the free parameters as theta: at the set's values it
-    # gives the twin's next state, on the virtual machine, to round-off.
+def _residual(step, z_new, z_old, u, theta):
+    return np.asarray(step(z_new, np.concatenate([z_old, u, theta]))).ravel()
+
+
+def test_identification_step_is_the_twins_step(thesis):
+    # actuator_step (what identification constrains every step with) is the twin's own
+    # implicit-Euler step, the supply pressure an input and the free parameters theta: at the
+    # set's values its residual is zero, in the twin's Newton scale, on the twin's next state
+    # (one substep per sample, so a sample is one step), to the Newton tolerance.
     a = thesis.actuator
     free = ("F_static", "Cv", "mass")
-    sample = twin.actuator_sample(a, free)
-    tw = twin.single(thesis, compiled=False)
+    step = twin.actuator_step(a, free, substeps=1)
+    tw = twin.single(thesis, compiled=False, substeps=1)
     z = tw.initial_state(0.5)
-    theta = [a.F_static, a.Cv, a.mass_piston + a.mass_load]
+    theta = np.array([a.F_static, a.Cv, a.mass_piston + a.mass_load])
     for u in (5.0, 6.2, 3.9):
-        z_next, residual = sample(z, [u, a.P_supply], theta)
         tw.reset(z)
         tw.step(u)
-        np.testing.assert_allclose(np.asarray(z_next).ravel() / twin._SCALE, tw.state / twin._SCALE, rtol=0, atol=1e-9)
-        assert float(residual) <= 1e-6
-    # Another value of a free parameter is another plant: a lighter valve moves less.
-    slower, _ = sample(z, [6.2, a.P_supply], [a.F_static, 0.5 * a.Cv, theta[2]])
-    faster, _ = sample(z, [6.2, a.P_supply], theta)
-    assert 0.0 < float(slower[1]) < float(faster[1])
+        assert np.abs(_residual(step, tw.state, z, [u, a.P_supply], theta)).max() < 1e-8
+    # Another value of a free parameter is another plant: half the valve leaves a residual.
+    tw.reset(z)
+    tw.step(6.2)
+    off = _residual(step, tw.state, z, [6.2, a.P_supply], theta * [1.0, 0.5, 1.0])
+    assert np.abs(off).max() > 1e-4
 
 
-def test_identification_sample_sensitivities_match_finite_differences(thesis):
-    # AD through the rootfinder (implicit-function theorem) against a central difference of
-    # the sample itself; the step is 1e-4 relative, so the difference's own error (second
-    # order, about 1e-8 relative) and the Newton tolerance bound the agreement.
+def test_identification_step_sensitivities_are_the_twins(thesis):
+    # By the implicit-function theorem the residual's Jacobians give the step's sensitivity,
+    # dz_new/dCv = -(dr/dz_new)^-1 dr/dCv (AD on the SX residual); against a central difference
+    # of the twin's own sample (its rootfinder), 1e-4 relative in C_v: the difference's own
+    # error (second order, about 1e-8 relative) and the Newton tolerance bound the agreement.
     a = thesis.actuator
-    sample = twin.actuator_sample(a, ("Cv",), substeps=5)
+    step = twin.actuator_step(a, ("Cv",), substeps=1)
     z0 = np.array([0.5, 0.1, 3.0e5, 2.5e5])
     u = [6.0, a.P_supply]
-    th = ca.MX.sym("th")
-    jac = ca.Function("dz_dCv", [th], [ca.jacobian(sample(z0, u, th)[0], th)])
-    ad = np.asarray(jac(a.Cv)).ravel()
+
+    def sample(Cv):
+        tw = twin.single(dataclasses.replace(thesis, actuator=dataclasses.replace(a, Cv=Cv)), compiled=False, substeps=1)
+        tw.reset(z0)
+        tw.step(u[0])
+        return tw.state.copy()
+
+    z1 = sample(a.Cv)
+    zn, zo = ca.SX.sym("zn", 4), ca.SX.sym("zo", 6)
+    th = ca.SX.sym("th")
+    r = step(zn, ca.vertcat(zo, th))
+    jac = ca.Function("j", [zn, zo, th], [ca.jacobian(r, zn), ca.jacobian(r, th)])
+    dr_dz, dr_dth = (np.asarray(m) for m in jac(z1, np.concatenate([z0, u]), a.Cv))
+    ad = -np.linalg.solve(dr_dz, dr_dth).ravel()
     h = 1e-4 * a.Cv
-    fd = (np.asarray(sample(z0, u, a.Cv + h)[0]) - np.asarray(sample(z0, u, a.Cv - h)[0])).ravel() / (2 * h)
+    fd = (sample(a.Cv + h) - sample(a.Cv - h)) / (2 * h)
     assert np.all(np.abs(ad) > 0)
     np.testing.assert_allclose(ad, fd, rtol=1e-4)
 
@@ -120,23 +136,20 @@ def test_each_sample_of_a_run_follows_from_the_one_before(thesis, compiled):
     assert redone >= 1
 
 
-def test_identification_sample_under_smooth_friction(thesis):
-    # actuator_sample with friction="smooth" is the smooth-friction twin's sample (the
-    # stick-slip one: above); the two laws differ from rest, so the
-    # law is not the default's in disguise.
+def test_identification_step_under_smooth_friction(thesis):
+    # actuator_step with friction="smooth" is the smooth-friction twin's step (the
+    # stick-slip one: above); the two laws differ from rest, so the law is not the
+    # default's in disguise.
     a = thesis.actuator
     z = twin.single(thesis).initial_state(0.5)
-    smooth = twin.actuator_sample(a, (), friction="smooth")
-    sticky = twin.actuator_sample(a, ())
-    tw = twin.single(thesis, compiled=False, friction="smooth")
+    smooth = twin.actuator_step(a, (), substeps=1, friction="smooth")
+    sticky = twin.actuator_step(a, (), substeps=1)
+    tw = twin.single(thesis, compiled=False, friction="smooth", substeps=1)
     for u in (5.0, 5.7, 4.1):
         tw.reset(z)
         tw.step(u)
-        z_next = np.asarray(smooth(z, [u, a.P_supply], [])[0]).ravel()
-        np.testing.assert_allclose(z_next / twin._SCALE, tw.state / twin._SCALE, rtol=0, atol=1e-9)
-    z_smooth = np.asarray(smooth(z, [5.7, a.P_supply], [])[0]).ravel()
-    z_sticky = np.asarray(sticky(z, [5.7, a.P_supply], [])[0]).ravel()
-    assert abs(z_smooth[1] - z_sticky[1]) > 1e-6
+        assert np.abs(_residual(smooth, tw.state, z, [u, a.P_supply], [])).max() < 1e-8
+    assert np.abs(_residual(sticky, tw.state, z, [4.1, a.P_supply], [])).max() > 1e-6
 
 
 def test_initial_state_is_at_rest_in_balance(thesis):
@@ -276,12 +289,11 @@ def test_sample_functions_are_named_for_their_structure(thesis, build, name):
     assert tw._sample.name_out() == ["z_next", "residual"]
 
 
-def test_identification_sample_is_named_as_documented(thesis):
-    # actuator_sample's docstring: sample(z[4], u[2], theta) -> (z_next[4], residual).
-    sample = twin.actuator_sample(thesis.actuator, ("Cv",))
-    assert sample.name() == "sample"
-    assert (sample.name_in(), sample.name_out()) == (["z", "u", "theta"], ["z_next", "residual"])
-    assert [sample.size1_in(i) for i in range(3)] == [4, 2, 1] and sample.size1_out(0) == 4
+def test_identification_step_is_named_as_documented(thesis):
+    # actuator_step's docstring: residual(z_new[4], [z_old[4]; u[2]; theta]) -> r[4].
+    step = twin.actuator_step(thesis.actuator, ("Cv",))
+    assert step.name() == "residual"
+    assert [step.size1_in(i) for i in range(2)] == [4, 7] and step.size1_out(0) == 4
 
 
 def test_lost_frames_follow_the_seeds_draws(thesis):
