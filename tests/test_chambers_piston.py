@@ -1,6 +1,5 @@
 """Chambers (5.12)-(5.15) and piston (5.16)-(5.18): conservation, friction forms, stops."""
 
-import casadi as ca
 import numpy as np
 import pytest
 

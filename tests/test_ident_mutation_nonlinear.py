@@ -15,7 +15,6 @@ import pytest
 from msplab import twin
 from msplab.identification import experiments, nonlinear
 from msplab.identification.fitting import LIMIT_STATUSES, OVER_BUDGET
-from msplab.identification.logs import Log
 
 
 def _log(far, seconds=3.0, seed=3, pressures=True, supply=True):

@@ -2,7 +2,6 @@
 identification mutation tests: hand ramps, steps of known velocity, the linear model integrated
 exactly, a short twin log), and its helpers against their formulas (5.20)-(5.22)."""
 
-import dataclasses
 
 import numpy as np
 import pytest

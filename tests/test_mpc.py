@@ -11,7 +11,6 @@ import pytest
 from msplab import twin
 from msplab.models.linear import linear_model
 from msplab.models.parameters import preset
-from msplab.mpc.linear_mpc import LinearMPC
 from msplab.mpc.observer import QUANTISATION_VARIANCE, EKF, ObserverTuning, linear_observer_model
 from msplab.platform.controller import ControllerError, make_controller
 from msplab.platform.loop import run

@@ -1,6 +1,5 @@
 """The design notebooks run top to bottom (quick mode); each ends with asserts on its answer."""
 
-import os
 from pathlib import Path
 
 import nbformat

@@ -8,7 +8,6 @@ import pytest
 from msplab import twin
 from msplab.identification import experiments, openloop
 from msplab.models.parameters import Parameters, SupplyParameters, preset
-from msplab.models.valve import valve
 
 
 def run_step(params, u, **options):

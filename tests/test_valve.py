@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 import pytest
 
 from msplab.models.parameters import Q_NOMINAL_MPYE, preset

@@ -31,7 +31,7 @@ function on/off, reference monitoring and its band, tolerance and count) are com
 
 from __future__ import annotations
 
-from dataclasses import asdict, fields
+from dataclasses import asdict
 
 import casadi as ca
 import numpy as np

@@ -263,6 +263,19 @@ def build_problem(
     return MPCProblem(solver, qp, lbx, ubx, np.array(lbg, float), np.array(ubg, float), N)
 
 
+def design_inputs(params: Parameters | str | None, cylinder: int | None, settings_type: type, name: str, options: dict):
+    """What an MPC is designed from: the resolved parameter set, the offsets of the single
+    actuator or platform cylinder ``cylinder`` (:func:`cylinder_control`), the settings
+    ``settings_type(**options)`` (options checked, errors naming ``name``) and the SLMC
+    fallback stepping alongside (None for ``fallback="closed"``)."""
+    params = resolve(params)
+    control = cylinder_control(params, cylinder, name)
+    check_options(settings_type, options, name)
+    settings = replace(settings_type(), **options)
+    fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
+    return params, control, settings, fallback
+
+
 class LinearMPC:
     """MPC + EKF of one actuator behind the controller protocol (module docstring).
 
@@ -346,11 +359,7 @@ class LinearMPC:
         ControllerError
             For an unknown option or cylinder, or a value out of range.
         """
-        params = resolve(params)
-        control = cylinder_control(params, cylinder, "MPC")
-        check_options(MPCSettings, options, "MPC")
-        settings = replace(MPCSettings(), **options)
-        fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
+        params, control, settings, fallback = design_inputs(params, cylinder, MPCSettings, "MPC", options)
         scale = partial(stiffness_scale, params.actuator) if settings.scheduled else None
         return cls(linear_model(params.linear), settings, control, params.actuator.stroke, fallback, scale)
 

@@ -53,18 +53,17 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from msplab.compiled import compile_function
-from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters, Parameters, resolve
-from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, solver_options
+from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters, Parameters
+from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, design_inputs, solver_options
 from msplab.mpc.pressure_observer import PressureTuning, design_sample, pressure_ekf
-from msplab.platform.controller import ControllerError, check_options, cylinder_control
-from msplab.platform.slmc import SLMC
+from msplab.platform.controller import ControllerError
 from msplab.twin import RUNTIME_FIELDS, cylinder_actuators
 
 _NOT_NMPC = ("scheduled", "sigma_u")
@@ -288,11 +287,7 @@ class NonlinearMPC(LinearMPC):
         ControllerError
             For an unknown option or cylinder, or a value out of range.
         """
-        params = resolve(params)
-        control = cylinder_control(params, cylinder, "NMPC")
-        check_options(NMPCSettings, options, "NMPC")
-        settings = replace(NMPCSettings(), **options)
-        fallback = SLMC.from_params(params, cylinder=cylinder) if settings.fallback == "slmc" else None
+        params, control, settings, fallback = design_inputs(params, cylinder, NMPCSettings, "NMPC", options)
         actuator = params.actuator if cylinder is None else cylinder_actuators(params)[cylinder]
         return cls(actuator, settings, control, fallback)
 

@@ -46,7 +46,6 @@ Velocity is reported in mm/s, acceleration in m/s^2.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np

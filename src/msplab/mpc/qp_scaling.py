@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from msplab.mpc.linear_mpc import MPCProblem, solver_options
+from msplab.mpc.linear_mpc import MPCProblem
 
 
 @dataclass(frozen=True)
