@@ -75,7 +75,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/steps.py": ("tests/test_ident_mutation_steps.py",),
     "identification/linearfit.py": ("tests/test_ident_mutation_linearfit.py",),
     "identification/pipeline.py": ("tests/test_ident_mutation_pipeline.py",),
-    "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py",),
+    "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py", "tests/test_ident_residual_correlation.py"),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
 
