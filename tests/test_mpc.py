@@ -210,21 +210,18 @@ def test_stroke_margin_binds_and_holds_on_the_stroke_limit_scenario():
     assert held.summary["fallbacks"] == {}
 
 
-def test_inplace_function_equals_an_ordinary_call():
-    # Function.buffer evaluates the same compiled code: equal bitwise, sparse outputs densified
-    from msplab.mpc.inplace import InPlaceFunction
-    from msplab.mpc.observer import linear_observer_model
-    from msplab.models.linear import linear_model, stiffness_scale
-    from msplab.models.parameters import preset
+def test_qp_through_bound_arrays_equals_an_ordinary_call():
+    # LinearMPC.solve evaluates the QP into bound arrays (compiled.BufferedCall, CasADi's
+    # Function.buffer): the same compiled evaluation as a plain call, so equal bitwise
+    import casadi as ca
 
-    params = preset("thesis")
-    model = linear_observer_model(linear_model(params.linear), scale=lambda x: stiffness_scale(params.actuator, x))
-    assert not model.fF.sparsity_out(1).is_dense()
-    f = InPlaceFunction(model.fF)
-    z = np.array([0.2, 0.3, -1.5, 0.04])
-    f.inputs[0][:, 0] = z
-    f.inputs[1][0, 0] = 0.7
-    z_next, F = f()
-    ref_next, ref_F = model.fF(z, 0.7)
-    assert np.array_equal(z_next, ref_next.full()) and np.array_equal(F, ref_F.full())
-    assert F.shape == (4, 4) and f.return_code == 0
+    ctrl = make_controller("mpc", "thesis")
+    P = ctrl.problem
+    z = np.array([0.55, 0.3, -1.5, 0.04])
+    r = 0.6 + 0.1 * np.sin(np.arange(P.horizon + 1) * 0.05)
+    U, ok, _ = ctrl.solve(z, r, 0.2)
+    p = np.concatenate([z, r[1:], [0.2]])
+    zeros_x, zeros_g = ca.DM.zeros(P.lbx.size), ca.DM.zeros(P.lbg.size)
+    ref = P.solver.call([zeros_x, ca.DM(p), ca.DM(P.lbx), ca.DM(P.ubx), ca.DM(P.lbg), ca.DM(P.ubg), zeros_x, zeros_g])[0]
+    assert ok and ctrl._qp.return_code == 0
+    assert np.array_equal(U, ref.full().ravel())

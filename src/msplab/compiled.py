@@ -160,5 +160,29 @@ class BufferedCall:
         column-major); the outputs are the bound vectors, overwritten by the next call."""
         for bound, value in zip(self._inputs, args, strict=True):
             bound[:] = value
+        return self.evaluate()
+
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        """The bound input vectors: write into them (``call.inputs[1][:] = p``) to set some
+        inputs once and the rest per :meth:`evaluate`; never rebind them."""
+        return self._inputs
+
+    @property
+    def outputs(self) -> list[np.ndarray]:
+        """The bound output vectors of the last evaluation (column-major)."""
+        return self._outputs
+
+    def evaluate(self) -> list[np.ndarray]:
+        """Evaluate on the bound :attr:`inputs` as they are; returns the bound outputs."""
         self._evaluate()
         return self._outputs
+
+    @property
+    def return_code(self) -> int:
+        """The last evaluation's return code (generated code: non-zero when it failed)."""
+        return int(self._buffer.ret())
+
+    def stats(self) -> dict:
+        """The last evaluation's statistics (``Function.stats`` of this buffer's memory)."""
+        return self._buffer.stats()

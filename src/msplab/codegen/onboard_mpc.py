@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from msplab.codegen.controller import GeneratedSLMC
+from msplab.compiled import BufferedCall
 from msplab.codegen.mpc import write_ekf_package, write_mpc_package
 from msplab.codegen.package import MANIFEST, CodegenError, Package, build, load_function, read_package
 from msplab.models.parameters import Parameters, resolve
@@ -39,26 +40,6 @@ SET = "onboard-mpc"
 """The ``controller`` of an onboard set's manifest."""
 
 
-class _Bound:
-    """A Function evaluated through :meth:`casadi.Function.buffer` on numpy arrays bound once
-    (``inputs``, ``outputs``: one array per argument; a call costs microseconds, against the
-    hundreds a ``Function.__call__`` spends converting its arguments)."""
-
-    def __init__(self, function: ca.Function) -> None:
-        self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
-        self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
-        self._buffer, self._eval = function.buffer()
-        for i, array in enumerate(self.inputs):
-            self._buffer.set_arg(i, memoryview(array))
-        for i, array in enumerate(self.outputs):
-            self._buffer.set_res(i, memoryview(array))
-
-    def __call__(self) -> int:
-        """Evaluate; the generated code's return value (non-zero: it failed)."""
-        self._eval()
-        return int(self._buffer.ret())
-
-
 class CompiledEKF:
     """The EKF stepped through a compiled ``ekf_step`` (the Python filter's interface).
 
@@ -69,7 +50,7 @@ class CompiledEKF:
 
     def __init__(self, function: ca.Function, ekf: EKF) -> None:
         self.ekf, self.model = ekf, ekf.model
-        self._step = _Bound(function)
+        self._step = BufferedCall(function)
         self.reset()
 
     def reset(self, y0: float | None = None) -> None:
@@ -86,8 +67,7 @@ class CompiledEKF:
             self._started = True
             return estimate
         u[0], y_in[0] = u_prev, y
-        self._step()
-        z[:], P[:] = self._step.outputs
+        z[:], P[:] = self._step.evaluate()
         return z.copy()
 
 
@@ -101,7 +81,7 @@ class OnboardMPC(LinearMPC):
 
     def attach(self, mpc_step: ca.Function, ekf_step: ca.Function) -> "OnboardMPC":
         """Solve through ``mpc_step`` and estimate through ``ekf_step`` from now on; returns self."""
-        self._mpc_step = _Bound(mpc_step)
+        self._mpc_step = BufferedCall(mpc_step)
         self.observer = CompiledEKF(ekf_step, self.observer)
         self.reset()
         return self
@@ -151,7 +131,8 @@ class OnboardMPC(LinearMPC):
         z_in, r_in, u_in = step.inputs[:3]  # the warm-start inputs stay 0: a cold start, as solve's
         z_in[:], r_in[:], u_in[0] = z, r[: r_in.size], u_prev
         start = time.perf_counter()
-        failed = step()
+        step.evaluate()
+        failed = step.return_code
         seconds = time.perf_counter() - start
         U = step.outputs[2].copy()
         return U, not failed and bool(np.all(np.isfinite(U))), seconds

@@ -64,11 +64,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from msplab.compiled import BufferedCall
 from msplab.models.friction_function import valve_expr
 from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
-from msplab.mpc.inplace import InPlaceFunction
 from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
 from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 from msplab.platform.slmc import SLMC
@@ -326,11 +326,11 @@ class LinearMPC:
         self.stroke = stroke
         self.problem = build_problem(model, settings, control.V_hi, control.V_low, stroke, scale=scale)
         P = self.problem
-        # the QP evaluated in place; constant inputs (x0 = lam_x0 = lam_g0 = 0, bounds) set once
-        self._qp = InPlaceFunction(P.solver)
+        # the QP evaluated into bound arrays; constant inputs (x0 = lam_x0 = lam_g0 = 0, bounds) set once
+        self._qp = BufferedCall(P.solver)
         names = P.solver.name_in()
         for name, value in (("lbx", P.lbx), ("ubx", P.ubx), ("lbg", P.lbg), ("ubg", P.ubg)):
-            self._qp.inputs[names.index(name)][:, 0] = value
+            self._qp.inputs[names.index(name)][:] = value
         self._qp_p = self._qp.inputs[names.index("p")]
         self.observer = EKF(linear_observer_model(model, settings.tuning, scale=scale))
         self.fallback = fallback
@@ -400,11 +400,11 @@ class LinearMPC:
         """
         N = self.settings.horizon
         p = self._qp_p
-        p[:4, 0] = z
-        p[4 : 4 + N, 0] = r[1 : N + 1]
-        p[4 + N, 0] = u_prev
+        p[:4] = z
+        p[4 : 4 + N] = r[1 : N + 1]
+        p[4 + N] = u_prev
         start = time.perf_counter()
-        U = self._qp()[0][:, 0].copy()
+        U = self._qp.evaluate()[0].copy()
         seconds = time.perf_counter() - start
         success = bool(self._qp.stats()["success"]) and bool(np.all(np.isfinite(U)))
         return U, success, seconds

@@ -44,9 +44,9 @@ import casadi as ca
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from msplab.compiled import BufferedCall
 from msplab.models.linear import LinearModel
 from msplab.models.parameters import SAMPLE_TIME
-from msplab.mpc.inplace import InPlaceFunction
 from msplab.twin import ENCODER_STEP
 
 QUANTISATION_VARIANCE = ENCODER_STEP**2 / 12.0
@@ -191,26 +191,25 @@ def linear_observer_model(
     G[:3, 0:1] = Gamma[:3]
     G[3, 1] = 1.0
     Q = G @ np.diag([tuning.sigma_u**2, tuning.sigma_d**2]) @ G.T
-    fF = ca.Function("observer_fF", [z, u], [z_next, ca.jacobian(z_next, z)], ["z", "u"], ["z_next", "dfdz"])
-    hH = ca.Function("observer_hH", [z], [z[0], ca.jacobian(z[0], z)], ["z"], ["y", "dhdz"])
+    # dense outputs: the filter evaluates them into bound arrays (compiled.BufferedCall)
+    fF = ca.Function("observer_fF", [z, u], [z_next, ca.densify(ca.jacobian(z_next, z))], ["z", "u"], ["z_next", "dfdz"])
+    hH = ca.Function("observer_hH", [z], [z[0], ca.densify(ca.jacobian(z[0], z))], ["z"], ["y", "dhdz"])
     return ObserverModel(f, F, h, H, Q, tuning.R, fF, hH)
 
 
 class _CasadiEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`
-    (``fF`` evaluated in place, :class:`~msplab.mpc.inplace.InPlaceFunction`)."""
+    (``fF`` evaluated into bound arrays, :class:`msplab.compiled.BufferedCall`)."""
 
     def __init__(self, model: ObserverModel) -> None:
         super().__init__(dim_x=model.n, dim_z=model.h.size1_out(0))
-        self._fF = InPlaceFunction(model.fF)
+        self._fF = BufferedCall(model.fF)
 
     def predict_x(self, u=0.0) -> None:
-        z, u_in = self._fF.inputs
-        z[:, 0] = self.x[:, 0]
-        u_in[0, 0] = u
-        x_next, F = self._fF()
-        self.F = F.copy()
-        self.x = x_next.copy()
+        x_next, F = self._fF(self.x[:, 0], u)
+        n = x_next.size
+        self.F = F.reshape(n, n, order="F").copy()
+        self.x = x_next.reshape(n, 1).copy()
 
 
 class EKF:
@@ -242,7 +241,7 @@ class EKF:
         if P0 is None:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
-        self._hH = InPlaceFunction(model.hH)
+        self._hH = BufferedCall(model.hH)
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
         self._filter.R = np.atleast_2d(model.R)
@@ -258,12 +257,12 @@ class EKF:
 
     def _Hj(self, x: np.ndarray) -> np.ndarray:
         """filterpy's HJacobian: evaluates h and H in one call, keeps h for :meth:`_hx`."""
-        self._hH.inputs[0][:, 0] = x[:, 0]
-        return self._hH()[1].copy()
+        H = self._hH(x[:, 0])[1]
+        return H.reshape(self._dim_z, x.shape[0], order="F").copy()
 
     def _hx(self, x: np.ndarray) -> np.ndarray:
         """filterpy's Hx, called right after :meth:`_Hj` at the same state."""
-        return self._hH.outputs[0].copy()
+        return self._hH.outputs[0].reshape(self._dim_z, 1).copy()
 
     @property
     def z(self) -> np.ndarray:

@@ -131,7 +131,7 @@ def pressure_observer_model(
     z, uv = ca.SX.sym("z", 5), ca.SX.sym("u")
     z_next = ca.vertcat(sample(z[:4], valve_expr(uv, control.V_hi, control.V_low) + z[4], ca.DM(0, 1)), z[4])
     y = z[[0, 2, 3]] if sensors else z[0]
-    dfdz, dhdz = ca.jacobian(z_next, z), ca.jacobian(y, z)
+    dfdz, dhdz = ca.densify(ca.jacobian(z_next, z)), ca.densify(ca.jacobian(y, z))  # dense: evaluated into bound arrays
     f = ca.Function("pressure_f", [z, uv], [z_next], ["z", "u"], ["z_next"])
     F = ca.Function("pressure_F", [z, uv], [dfdz], ["z", "u"], ["dfdz"])
     h = ca.Function("pressure_h", [z], [y], ["z"], ["y"])
