@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from filterpy.kalman import ExtendedKalmanFilter
 
 from msplab import twin
 from msplab.models.linear import linear_model
@@ -52,6 +53,84 @@ def test_ekf_step_function_equals_filterpy():
         ekf.step(y, u)
         np.testing.assert_allclose(np.asarray(z_cg).ravel(), ekf.z, rtol=1e-10, atol=1e-13)
         np.testing.assert_allclose(np.asarray(P_cg), ekf.P, rtol=1e-9, atol=1e-16)
+
+
+class _ReferenceEKF(ExtendedKalmanFilter):
+    """The observer as filterpy's docs write an EKF: f, F, h and H through ordinary CasADi calls
+    (DM in, fresh arrays out) every sample, P0 and z0 taken from ``ekf``; the code before the
+    filter was evaluated into bound arrays."""
+
+    def __init__(self, ekf: EKF) -> None:
+        self.m = ekf.model
+        super().__init__(dim_x=self.m.n, dim_z=self.m.h.size1_out(0))
+        self.Q, self.R, self.P0, self.z0 = self.m.Q, np.atleast_2d(self.m.R), ekf.P0, ekf.z0
+
+    def predict_x(self, u=0.0):
+        x_next, F = self.m.fF(self.x[:, 0], u)
+        self.x, self.F = np.array(x_next), np.array(F)
+
+    def reset(self, y0=None):
+        self.x, self.P, self.started = self.z0.reshape(-1, 1).copy(), self.P0.copy(), False
+
+    def step(self, y, u_prev):
+        y = np.asarray(y, float).reshape(-1, 1)
+        if self.started:
+            self.predict(u=u_prev)
+        else:
+            self.x[0, 0], self.started = y[0, 0], True
+        self.update(y, lambda x: np.array(self.m.hH(x[:, 0])[1]), lambda x: np.array(self.m.hH(x[:, 0])[0]))
+        return self.x[:, 0].copy()
+
+
+class _Recorded:
+    """An observer whose estimates are kept (``estimates``), one per step."""
+
+    def __init__(self, observer) -> None:
+        self.observer, self.estimates = observer, []
+
+    def reset(self, y0=None):
+        self.observer.reset(y0)
+
+    def step(self, y, u_prev):
+        self.estimates.append(self.observer.step(y, u_prev))
+        return self.estimates[-1]
+
+
+@pytest.mark.parametrize("scheduled", [True, False])
+def test_ekf_equals_plain_filterpy_along_a_closed_loop(scheduled):
+    """The EKF (evaluated into bound arrays, its Jacobians read from them) against
+    :class:`_ReferenceEKF` in the MPC on the mismatched twin: the same floating-point
+    operations, so every estimate and every valve command equal bitwise (F depends on the
+    position when scheduled, not otherwise)."""
+    runs = []
+    for reference in (False, True):
+        ctrl = make_controller("mpc", "thesis", deadline=math.inf, scheduled=scheduled)
+        ekf = ctrl.observer
+        ctrl.observer = _Recorded(_ReferenceEKF(ekf) if reference else ekf)
+        log = run(ctrl, twin.single(preset("mismatched")), SINE[:400])
+        runs.append((log.u_valve, np.array(ctrl.observer.estimates)))
+    (u, z), (u_ref, z_ref) = runs
+    assert np.array_equal(z, z_ref) and np.array_equal(u, u_ref)
+    assert np.ptp(z[:, 1]) > 0.1 and np.ptp(u) > 1.0  # the loop moved: velocity estimates and commands vary
+
+
+def test_pressure_ekf_equals_plain_filterpy():
+    """The pressure EKF (compiled fF; 3 measurements with the sensors) against
+    :class:`_ReferenceEKF` on the same readings: equal bitwise."""
+    from msplab.mpc.pressure_observer import measurement, pressure_ekf
+
+    params = preset("thesis")
+    rng = np.random.default_rng(4)
+    for sensors in (False, True):
+        ekf = pressure_ekf(params.actuator, params.control, sensors=sensors)
+        ref = _ReferenceEKF(ekf)
+        ekf.reset(), ref.reset()
+        for k in range(100):
+            x = 0.6 + 0.01 * math.sin(0.1 * k)
+            y = measurement(x, 3.0e5 + 1e3 * k, 2.5e5) if sensors else x
+            u = rng.uniform(-1, 1)
+            assert np.array_equal(ekf.step(y, u), ref.step(y, u)), k
+        assert np.array_equal(ekf.P, ref.P)
 
 
 def test_ekf_recovers_an_input_offset_on_the_linear_model():

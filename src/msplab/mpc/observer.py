@@ -199,17 +199,25 @@ def linear_observer_model(
 
 class _CasadiEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the transition ``f`` and Jacobian ``F`` of an :class:`ObserverModel`
-    (``fF`` evaluated into bound arrays, :class:`msplab.compiled.BufferedCall`)."""
+    (``fF`` evaluated into bound arrays, :class:`msplab.compiled.BufferedCall`).
+
+    ``F`` is the bound Jacobian itself, not a copy: filterpy only reads it, right after
+    :meth:`predict_x` has evaluated it at the state being predicted.
+    """
 
     def __init__(self, model: ObserverModel) -> None:
-        super().__init__(dim_x=model.n, dim_z=model.h.size1_out(0))
+        n = model.n
+        super().__init__(dim_x=n, dim_z=model.h.size1_out(0))
         self._fF = BufferedCall(model.fF)
+        self._z_in, self._u_in = self._fF.inputs
+        x_next, F = self._fF.outputs
+        self._x_next, self.F = x_next.reshape(n, 1), F.reshape(n, n, order="F")
 
     def predict_x(self, u=0.0) -> None:
-        x_next, F = self._fF(self.x[:, 0], u)
-        n = x_next.size
-        self.F = F.reshape(n, n, order="F").copy()
-        self.x = x_next.reshape(n, 1).copy()
+        self._z_in[:] = self.x[:, 0]
+        self._u_in[0] = u
+        self._fF.evaluate()
+        self.x = self._x_next.copy()
 
 
 class EKF:
@@ -242,6 +250,9 @@ class EKF:
             P0 = [model.R, 0.05**2, 1.0**2, 0.3**2][: model.n] + [1.0] * max(0, model.n - 4)
         self.P0 = np.diag(np.asarray(P0, float))
         self._hH = BufferedCall(model.hH)
+        (self._hH_z,) = self._hH.inputs
+        y_next, H = self._hH.outputs
+        self._y_next, self._H = y_next.reshape(self._dim_z, 1), H.reshape(self._dim_z, model.n, order="F")
         self._filter = _CasadiEKF(model)
         self._filter.Q = model.Q
         self._filter.R = np.atleast_2d(model.R)
@@ -256,13 +267,16 @@ class EKF:
         self._filter.P = self.P0.copy()
 
     def _Hj(self, x: np.ndarray) -> np.ndarray:
-        """filterpy's HJacobian: evaluates h and H in one call, keeps h for :meth:`_hx`."""
-        H = self._hH(x[:, 0])[1]
-        return H.reshape(self._dim_z, x.shape[0], order="F").copy()
+        """filterpy's HJacobian: evaluates h and H in one call, keeps h for :meth:`_hx`; H is
+        the bound Jacobian (filterpy reads it within the update that asked for it)."""
+        self._hH_z[:] = x[:, 0]
+        self._hH.evaluate()
+        return self._H
 
     def _hx(self, x: np.ndarray) -> np.ndarray:
-        """filterpy's Hx, called right after :meth:`_Hj` at the same state."""
-        return self._hH.outputs[0].reshape(self._dim_z, 1).copy()
+        """filterpy's Hx, called right after :meth:`_Hj` at the same state: the bound h (filterpy
+        subtracts it from the measurement into a new array)."""
+        return self._y_next
 
     @property
     def z(self) -> np.ndarray:
