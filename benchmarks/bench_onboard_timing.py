@@ -27,6 +27,7 @@ due at the position's node sample in onboard mode).
 
     .venv/bin/python benchmarks/bench_onboard_timing.py                 # 20 s per run
     .venv/bin/python benchmarks/bench_onboard_timing.py --duration 60 --link virtual
+    .venv/bin/python benchmarks/bench_onboard_timing.py --modes onboard onboard-mpc
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ BUFFER = 0.5
 MPC_HORIZON = 20
 """Horizon of the onboard MPC, samples (its preview, 0.2 s, within the buffer)."""
 SERIAL = {"timeout": 0.01}
+MODES = ("pc-loop", "onboard", "onboard-mpc")
+"""The loops compared (module docstring)."""
 
 
 def _spin() -> None:
@@ -139,6 +142,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0, help="s per run (default 20)")
     parser.add_argument("--load", type=int, default=2, help="busy-loop processes of the loaded runs (default 2)")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES),
+                        help=f"modes to run, in this order (default all: {' '.join(MODES)})")
     parser.add_argument("--link", choices=("serial", "virtual"), default="serial",
                         help="twin node in its own process behind a pty (serial, default) or in a thread (virtual)")
     args = parser.parse_args()
@@ -155,7 +160,7 @@ def main() -> None:
         print(f"{'mode':11s} {'load':>4s} {'violations':>10s} {'trips':>5s} {'period med':>10s} "
               f"{'|dev| p99':>9s} {'max':>7s} {'overruns':>8s} {'missing':>7s} {'rms mm':>7s}")
         for busy in (0, args.load):
-            for mode in ("pc-loop", "onboard", "onboard-mpc"):
+            for mode in args.modes:
                 with load(busy):
                     f = one_run(mode, args.link, onboard[mode], reference)
                 print(f"{mode:11s} {busy:4d} {f['violations']:10d} {f['trips']:5d} {f['median']:8.3f}ms "

@@ -184,8 +184,11 @@ def test_buffered_reference_acts_when_due_late_and_far_ones_are_dropped():
     assert n.decide(50) != 5.0 and n.last_command_tick == 50
     assert n.decide(51) != 5.0 and n.decide(52) == 5.0
     n.handle(reference(0.7, 40, 2), 60)  # for a past sample
-    assert n.counters["late"] == 1
+    assert n.counters["late"] == 1 and n.counters["ahead"] == 1
     assert n.decide(300) == 5.0  # the far one never went in
+    n.handle(reference(0.7, 60 + 255, 3), 60)  # 255 ahead: the buffer's last sample
+    n.handle(reference(0.7, 60 + 256, 4), 60)
+    assert 60 + 255 in n._buffer and 60 + 256 not in n._buffer and n.counters["ahead"] == 2
 
 
 def test_controller_error_closes_the_valve_and_is_counted():

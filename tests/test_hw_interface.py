@@ -227,3 +227,34 @@ def test_estop_after_the_sample_was_integrated_still_acts_in_it():
     reports = late.begin_tick()
     assert all(f.signals["valve_voltage"] == 5.0 and f.signals["estop"] for f in reports if f.name == "Position")
     assert not np.array_equal(rig_after(None).plant.state, early.plant.state)  # without it the pistons moved
+
+
+def test_a_late_node_still_handles_the_frames_queued():
+    # A real-time node past its deadline (running late under load) used to return from its
+    # command window without reading anything, so references queued for it went past due
+    # (timing violations, watchdog trips). Now it handles exactly the frames already queued:
+    # k probes queued, k NodeList answers, nothing left.
+    import time
+
+    from msplab.hardware.can_platform import BusEndpoint
+    from msplab.hardware.protocol import Frame
+
+    config = BusConfig("virtual", "test-late-node")
+    node = TwinNode(config, TwinRig("thesis"), clock="realtime")
+    pc = BusEndpoint(config)
+    try:
+        k = 5
+        for _ in range(k):
+            pc.send(Frame("Probe", None, {"requester": 0}))
+        give_up = time.perf_counter() + 5.0
+        while node.endpoint.queued() < k and time.perf_counter() < give_up:
+            time.sleep(0.001)
+        assert node.endpoint.queued() == k
+        node._drain(time.perf_counter() - 0.01)  # the deadline has passed
+        answers = []
+        while (frame := pc.receive(0.5)) is not None:
+            answers.append(frame.name)
+        assert answers == ["NodeList"] * k and node.endpoint.queued() == 0
+    finally:
+        pc.close()
+        node.endpoint.close()

@@ -228,3 +228,16 @@ def test_attitude_round_trip_in_every_quadrant(pitch, roll):
     pc = PlatformController.from_params()
     row = np.array([H, math.radians(pitch), math.radians(roll)])
     np.testing.assert_allclose(pc.attitude(pc.stroke_references(row[None])[0]), row, atol=1e-9)
+
+
+def test_attitude_through_bound_arrays_equals_an_ordinary_call():
+    # The lock-down check runs attitude() every sample on the master node, so it evaluates the
+    # forward kinematics into bound arrays (compiled.BufferedCall): the same CasADi evaluation
+    # as an ordinary call, so equal bitwise; and each result is its own array, not the buffer
+    pc = PlatformController.from_params()
+    forward = kinematics.forward_chunk_function(preset("thesis").geometry, chunk=1)
+    rows = np.array([[H, 0.0, 0.0], [H + 0.1, math.radians(5), math.radians(-3)], [H - 0.2, math.radians(-8), math.radians(6)]])
+    shown = [pc.attitude(s) for s in pc.stroke_references(rows)]
+    for s, a in zip(pc.stroke_references(rows), shown):
+        assert np.array_equal(a, np.asarray(forward(s.reshape(3, 1)))[:3, 0])
+    assert not np.array_equal(shown[0], shown[1])  # the first result survived the later calls

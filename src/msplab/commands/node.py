@@ -5,11 +5,18 @@ Bluetooth link (``--interface serial --channel /dev/pts/N``), or on any other py
 bus; ``--onboard DIR`` makes its reference mode run a generated SLMC (compiled C) instead of
 the Python one. It prints ``ready`` on stderr once the bus is open, serves until SIGTERM, SIGINT or
 ``--duration``, then prints a summary (``--json``: one object).
+
+Before serving, the set-up's objects (the imported libraries, the twin, the controllers:
+some 84 000 the collector tracks) are moved out of the collected generations
+(``gc.freeze``), as real-time Python does: a full collection then walks only what the
+loop itself made, instead of stopping the node for tens of milliseconds of CPU (hundreds
+of wall-clock milliseconds on a loaded machine, most of the reference buffer).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 
@@ -72,6 +79,8 @@ def _node(args: argparse.Namespace) -> int:
     except HardwareError as err:
         raise CliError(str(err)) from None
     previous = signal.signal(signal.SIGTERM, lambda *_: node.request_stop())
+    gc.collect()
+    gc.freeze()
     controller = f"{type(rig.nodes[0].controller).__name__} from {args.onboard}" if args.onboard else "Python SLMC"
     print(f"ready: twin node on {config.interface} {config.channel} ({args.clock}), nodes {list(rig.present)}, "
           f"onboard {controller}",

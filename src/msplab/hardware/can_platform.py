@@ -166,6 +166,10 @@ class BusEndpoint:
                 self.counters["rx_errors"] += 1
                 log.warning("%s: %s", self.bus.channel_info, err)
 
+    def queued(self) -> int:
+        """Messages received and not yet taken by :meth:`receive` (each at most one frame)."""
+        return self._rx.queue.qsize()
+
     def close(self) -> None:
         """Stop the receive thread, close the log (and the bus if it was opened here)."""
         self._notifier.stop()

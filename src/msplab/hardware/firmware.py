@@ -191,6 +191,8 @@ class NodeFirmware:
     ----------
     counters : collections.Counter
         ``duplicates``, ``out_of_order``, ``late`` (buffered reference for a past sample),
+        ``ahead`` (buffered reference more than :data:`BUFFER_LIMIT` samples ahead: dropped; a
+        node running that far behind the PC's clock),
         ``timing_violations``, ``watchdog_trips``, ``glitches``, ``controller_errors``,
         ``ignored`` (PC updates dropped in lock-down, estop or disarmed).
     """
@@ -271,6 +273,8 @@ class NodeFirmware:
                     self.counters["late"] += 1
                 elif target - tick <= BUFFER_LIMIT:
                     self._buffer[target] = s["reference"]
+                else:
+                    self.counters["ahead"] += 1
             else:
                 self._reference = _Held(s["reference"], tick)
                 self.last_command_tick = tick

@@ -89,17 +89,26 @@ class TwinNode:
         self.endpoint.send(Frame("TwinClockAck", None, {"tick": max(self.rig.tick, 0)}))
 
     def _drain(self, until: float | None) -> None:
-        """Handle frames until ``until`` (perf_counter s), or one batch if None."""
+        """Handle frames until ``until`` (perf_counter s), or one batch if None.
+
+        Past ``until`` (a real-time node running late) the frames already queued are still
+        handled, no more: a late node takes the references that came in meanwhile instead of
+        leaving them queued until they are past due.
+        """
         while True:
             timeout = 0.05 if until is None else until - time.perf_counter()
             if timeout <= 0:
+                for _ in range(self.endpoint.queued()):
+                    self._handle(self.endpoint.receive(0))
                 return
-            frame = self.endpoint.receive(timeout)
-            self.rig.counters["rx_errors"] = self.endpoint.counters["rx_errors"]
-            if frame is not None:
-                self._on_frame(frame)
+            self._handle(self.endpoint.receive(timeout))
             if until is None or self._stop.is_set():
                 return
+
+    def _handle(self, frame: Frame | None) -> None:
+        self.rig.counters["rx_errors"] = self.endpoint.counters["rx_errors"]
+        if frame is not None:
+            self._on_frame(frame)
 
     def serve(self, duration: float | None = None) -> None:
         """Run until :meth:`stop` (or ``duration`` s of wall time) in the calling thread."""

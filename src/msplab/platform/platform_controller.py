@@ -29,6 +29,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from msplab.compiled import BufferedCall
 from msplab.models import kinematics
 from msplab.models.parameters import Parameters, PlatformGeometry, resolve
 from msplab.platform.controller import Controller, ControllerError, make_controller
@@ -91,7 +92,8 @@ class PlatformController:
         self.limits = (stroke_margin, stroke - stroke_margin)
         self.lockdown = lockdown
         self.preview = max(int(getattr(c, "preview", 1)) for c in self.cylinders)
-        self._forward = kinematics.forward_chunk_function(geometry, chunk=1)
+        # evaluated into bound arrays: the lock-down check runs it every sample on the master node
+        self._forward = BufferedCall(kinematics.forward_chunk_function(geometry, chunk=1))
         self.reset()
 
     @classmethod
@@ -146,10 +148,10 @@ class PlatformController:
         ndarray, shape (3,)
             Heave (m), ship pitch and roll (rad).
         """
-        out = np.asarray(self._forward(np.asarray(strokes, float).reshape(3, 1)))[:, 0]
+        (out,) = self._forward(np.asarray(strokes, float).reshape(3))
         if not out[-1] <= kinematics.RESIDUAL_TOL:
             return np.full(3, np.nan)
-        return out[:3]
+        return out[:3].copy()
 
     def stroke_references(self, reference: np.ndarray, t0: float | None = None) -> np.ndarray:
         """Stroke references for heave/pitch/roll rows, checked against the stroke limits.
