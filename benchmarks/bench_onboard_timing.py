@@ -21,7 +21,9 @@ behind the PC's serial link; ``virtual`` runs it in a thread of this process on 
 bus. Printed per run: the nodes' timing violations (a broadcast with no PC update since the
 last; in buffered reference mode, a sample with no reference in the buffer) and watchdog
 trips, the PC loop's period (median, p99 and max of |period - 10 ms|) and overruns, positions
-missing at the PC, and the RMS tracking error of the strokes, mm (against the reference row
+missing at the PC, the node's samples begun more than a period late and its worst lag (the twin
+node not getting the processor in time: a rig's node never is; :mod:`msplab.hardware.node`),
+and the RMS tracking error of the strokes, mm (against the reference row
 the controller was tracking: the PC's sample in pc-loop mode, the row the buffered stream made
 due at the position's node sample in onboard mode).
 
@@ -90,8 +92,8 @@ def node_on_link(link: str, onboard: Path):
     if link == "virtual":
         config = BusConfig("virtual", "bench-onboard-timing")
         rig = TwinRig("thesis", onboard=onboard)
-        with TwinNode(config, rig, clock="realtime"):
-            yield config, lambda: [dict(n.counters) for n in rig.nodes]
+        with TwinNode(config, rig, clock="realtime") as node:
+            yield config, lambda: ([dict(n.counters) for n in rig.nodes], rig.counters["late_samples"], node.max_lag)
         return
     with NullModem() as modem:
         cmd = [sys.executable, "-m", "msplab.cli", "node", "--interface", "serial", "--channel", modem.ports[1],
@@ -102,7 +104,8 @@ def node_on_link(link: str, onboard: Path):
             raise RuntimeError(f"twin node did not start: {line}{proc.stderr.read()}")
         summary: dict = {}
         try:
-            yield BusConfig("serial", modem.ports[0], options=SERIAL), lambda: [summary[f"node{i}"] for i in (1, 2, 3)]
+            yield BusConfig("serial", modem.ports[0], options=SERIAL), lambda: (
+                [summary[f"node{i}"] for i in (1, 2, 3)], summary["rig"].get("late_samples", 0), summary["max_lag_s"])
         finally:
             proc.send_signal(signal.SIGTERM)
             out, err = proc.communicate(timeout=30)
@@ -121,7 +124,7 @@ def one_run(mode: str, link: str, onboard: Path, reference: np.ndarray) -> dict:
         else:
             with CanPlatform(config, "thesis", mode="reference", buffer=BUFFER) as interface:
                 log = run(interface, None, reference)
-    nodes = counters()
+    nodes, late_samples, max_lag = counters()
     period = np.diff(log.wall) * 1e3
     dev = np.abs(period - 10.0)
     # reference row each position belongs to: the PC's sample in pc-loop mode; in onboard mode
@@ -135,6 +138,7 @@ def one_run(mode: str, link: str, onboard: Path, reference: np.ndarray) -> dict:
         "median": float(np.median(period)), "p99": float(np.percentile(dev, 99)), "max": float(dev.max()),
         "overruns": int(log.faults.get("overruns", 0)), "missing": int((~log.fresh).sum()),
         "rms_mm": float(np.sqrt(np.mean((y - r) ** 2)) * 1e3),
+        "late_samples": int(late_samples), "max_lag_ms": 1e3 * max_lag,
     }
 
 
@@ -158,13 +162,15 @@ def main() -> None:
         print(f"100 Hz loop of 3 cylinders on the twin node ({args.link} link), {args.duration:g} s per run; "
               f"load = {args.load} busy-loop processes")
         print(f"{'mode':11s} {'load':>4s} {'violations':>10s} {'trips':>5s} {'period med':>10s} "
-              f"{'|dev| p99':>9s} {'max':>7s} {'overruns':>8s} {'missing':>7s} {'rms mm':>7s}")
+              f"{'|dev| p99':>9s} {'max':>7s} {'overruns':>8s} {'missing':>7s} {'rms mm':>7s} "
+              f"{'node late':>9s} {'node lag':>9s}")
         for busy in (0, args.load):
             for mode in args.modes:
                 with load(busy):
                     f = one_run(mode, args.link, onboard[mode], reference)
                 print(f"{mode:11s} {busy:4d} {f['violations']:10d} {f['trips']:5d} {f['median']:8.3f}ms "
-                      f"{f['p99']:7.3f}ms {f['max']:5.1f}ms {f['overruns']:8d} {f['missing']:7d} {f['rms_mm']:7.2f}")
+                      f"{f['p99']:7.3f}ms {f['max']:5.1f}ms {f['overruns']:8d} {f['missing']:7d} {f['rms_mm']:7.2f} "
+                      f"{f['late_samples']:9d} {f['max_lag_ms']:7.0f}ms")
 
 
 if __name__ == "__main__":

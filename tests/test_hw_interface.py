@@ -258,3 +258,26 @@ def test_a_late_node_still_handles_the_frames_queued():
     finally:
         pc.close()
         node.endpoint.close()
+
+
+def test_a_node_that_runs_late_says_so():
+    # A real-time twin node whose sample takes 15 ms (longer than the 10 ms period) begins
+    # sample k at least 15k ms after the first against its deadline of 10k ms: a lag of 5k ms,
+    # over one period from k = 3 on. 0.3 s of deadlines are 30 samples, 27 of them late.
+    import time
+
+    rig = TwinRig("thesis")
+    end_tick = rig.end_tick
+
+    def slow_end_tick():
+        time.sleep(0.015)
+        end_tick()
+
+    rig.end_tick = slow_end_tick
+    node = TwinNode(BusConfig("virtual", "test-lagging-node"), rig, clock="realtime")
+    try:
+        node.serve(duration=0.3)
+    finally:
+        node.endpoint.close()
+    assert rig.tick == 29
+    assert rig.counters["late_samples"] >= 27 and node.max_lag >= 29 * 0.005

@@ -94,6 +94,6 @@ def _node(args: argparse.Namespace) -> int:
         node.stop()
     counters = {f"node{n.node}": dict(n.counters) for n in rig.nodes}
     result = {"samples": rig.tick + 1, "present": list(rig.present), "onboard": args.onboard or "python",
-              "rig": dict(rig.counters), **counters}
+              "rig": dict(rig.counters), "max_lag_s": node.max_lag, **counters}
     emit(args, result, f"twin node served {rig.tick + 1} samples; nodes {list(rig.present)}; {result}")
     return 0

@@ -18,7 +18,11 @@ Clocks
     Samples on ``time.perf_counter`` deadlines every 10 ms; the command window closes
     :data:`COMMAND_WINDOW` after the broadcast. Frames arriving later count for the next
     sample, except an ``EmergencyStop``, which closes the valves for the present one
-    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again).
+    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again). A node that does not
+    get the processor in time (a loaded PC) runs its samples late, back to back, and says
+    so: the rig's ``late_samples`` counts samples begun more than one period after their
+    deadline, :attr:`TwinNode.max_lag` is the worst lag, s. A rig's nodes are never late;
+    the twin's timing figures are only the rig's while these stay 0.
 
 Either way a ``Probe`` is answered at once with ``NodeList`` and an ``EmergencyStop`` acts
 in the sample it arrives in. Frames that are not protocol messages are counted (the
@@ -56,6 +60,11 @@ class TwinNode:
         ``"lockstep"`` or ``"realtime"``.
     can_log : str, Path or None
         CAN log of the node's side of the link (twin timeline in lockstep).
+
+    Attributes
+    ----------
+    max_lag : float
+        Real time: the latest a sample began after its deadline, s (module docstring).
     """
 
     def __init__(self, bus: can.BusABC | BusConfig, rig: TwinRig, clock: str = "lockstep", can_log: str | Path | None = None):
@@ -68,6 +77,7 @@ class TwinNode:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
+        self.max_lag = 0.0
 
     def _broadcast(self, frames: list[Frame]) -> None:
         for frame in frames:
@@ -120,6 +130,10 @@ class TwinNode:
                 return
             deadline = time.perf_counter()
             while not self._stop.is_set() and (give_up is None or deadline < give_up):
+                lag = time.perf_counter() - deadline
+                self.max_lag = max(self.max_lag, lag)
+                if lag > SAMPLE_TIME:
+                    self.rig.counters["late_samples"] += 1
                 self._broadcast(self.rig.begin_tick())
                 self._drain(deadline + COMMAND_WINDOW)
                 self.rig.end_tick()
