@@ -7,7 +7,7 @@ the Python one. It prints ``ready`` on stderr once the bus is open, serves until
 ``--duration``, then prints a summary (``--json``: one object).
 
 Before serving, the set-up's objects (the imported libraries, the twin, the controllers:
-some 84 000 the collector tracks) are moved out of the collected generations
+some 88 000 the collector tracks) are moved out of the collected generations
 (``gc.freeze``), as real-time Python does: a full collection then walks only what the
 loop itself made, instead of stopping the node for tens of milliseconds of CPU (hundreds
 of wall-clock milliseconds on a loaded machine, most of the reference buffer).

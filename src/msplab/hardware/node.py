@@ -116,6 +116,7 @@ class TwinNode:
                 return
 
     def _handle(self, frame: Frame | None) -> None:
+        """One received frame (None: nothing came) to the rig; the master's rx_errors follow the link's."""
         self.rig.counters["rx_errors"] = self.endpoint.counters["rx_errors"]
         if frame is not None:
             self._on_frame(frame)
