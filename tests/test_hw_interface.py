@@ -227,3 +227,57 @@ def test_estop_after_the_sample_was_integrated_still_acts_in_it():
     reports = late.begin_tick()
     assert all(f.signals["valve_voltage"] == 5.0 and f.signals["estop"] for f in reports if f.name == "Position")
     assert not np.array_equal(rig_after(None).plant.state, early.plant.state)  # without it the pistons moved
+
+
+def test_a_late_node_still_handles_the_frames_queued():
+    # A real-time node past its deadline (running late under load) used to return from its
+    # command window without reading anything, so references queued for it went past due
+    # (timing violations, watchdog trips). Now it handles exactly the frames already queued:
+    # k probes queued, k NodeList answers, nothing left.
+    import time
+
+    from msplab.hardware.can_platform import BusEndpoint
+    from msplab.hardware.protocol import Frame
+
+    config = BusConfig("virtual", "test-late-node")
+    node = TwinNode(config, TwinRig("thesis"), clock="realtime")
+    pc = BusEndpoint(config)
+    try:
+        k = 5
+        for _ in range(k):
+            pc.send(Frame("Probe", None, {"requester": 0}))
+        give_up = time.perf_counter() + 5.0
+        while node.endpoint.queued() < k and time.perf_counter() < give_up:
+            time.sleep(0.001)
+        assert node.endpoint.queued() == k
+        node._drain(time.perf_counter() - 0.01)  # the deadline has passed
+        answers = []
+        while (frame := pc.receive(0.5)) is not None:
+            answers.append(frame.name)
+        assert answers == ["NodeList"] * k and node.endpoint.queued() == 0
+    finally:
+        pc.close()
+        node.endpoint.close()
+
+
+def test_a_node_that_runs_late_says_so():
+    # A real-time twin node whose sample takes 15 ms (longer than the 10 ms period) begins
+    # sample k at least 15k ms after the first against its deadline of 10k ms: a lag of 5k ms,
+    # over one period from k = 3 on. 0.3 s of deadlines are 30 samples, 27 of them late.
+    import time
+
+    rig = TwinRig("thesis")
+    end_tick = rig.end_tick
+
+    def slow_end_tick():
+        time.sleep(0.015)
+        end_tick()
+
+    rig.end_tick = slow_end_tick
+    node = TwinNode(BusConfig("virtual", "test-lagging-node"), rig, clock="realtime")
+    try:
+        node.serve(duration=0.3)
+    finally:
+        node.endpoint.close()
+    assert rig.tick == 29
+    assert rig.counters["late_samples"] >= 27 and node.max_lag >= 29 * 0.005

@@ -18,7 +18,11 @@ Clocks
     Samples on ``time.perf_counter`` deadlines every 10 ms; the command window closes
     :data:`COMMAND_WINDOW` after the broadcast. Frames arriving later count for the next
     sample, except an ``EmergencyStop``, which closes the valves for the present one
-    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again).
+    (:class:`~msplab.hardware.firmware.TwinRig` integrates it again). A node that does not
+    get the processor in time (a loaded PC) runs its samples late, back to back, and says
+    so: the rig's ``late_samples`` counts samples begun more than one period after their
+    deadline, :attr:`TwinNode.max_lag` is the worst lag, s. A rig's nodes are never late;
+    the twin's timing figures are only the rig's while these stay 0.
 
 Either way a ``Probe`` is answered at once with ``NodeList`` and an ``EmergencyStop`` acts
 in the sample it arrives in. Frames that are not protocol messages are counted (the
@@ -56,6 +60,11 @@ class TwinNode:
         ``"lockstep"`` or ``"realtime"``.
     can_log : str, Path or None
         CAN log of the node's side of the link (twin timeline in lockstep).
+
+    Attributes
+    ----------
+    max_lag : float
+        Real time: the latest a sample began after its deadline, s (module docstring).
     """
 
     def __init__(self, bus: can.BusABC | BusConfig, rig: TwinRig, clock: str = "lockstep", can_log: str | Path | None = None):
@@ -68,6 +77,7 @@ class TwinNode:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
+        self.max_lag = 0.0
 
     def _broadcast(self, frames: list[Frame]) -> None:
         for frame in frames:
@@ -89,17 +99,27 @@ class TwinNode:
         self.endpoint.send(Frame("TwinClockAck", None, {"tick": max(self.rig.tick, 0)}))
 
     def _drain(self, until: float | None) -> None:
-        """Handle frames until ``until`` (perf_counter s), or one batch if None."""
+        """Handle frames until ``until`` (perf_counter s), or one batch if None.
+
+        Past ``until`` (a real-time node running late) the frames already queued are still
+        handled, no more: a late node takes the references that came in meanwhile instead of
+        leaving them queued until they are past due.
+        """
         while True:
             timeout = 0.05 if until is None else until - time.perf_counter()
             if timeout <= 0:
+                for _ in range(self.endpoint.queued()):
+                    self._handle(self.endpoint.receive(0))
                 return
-            frame = self.endpoint.receive(timeout)
-            self.rig.counters["rx_errors"] = self.endpoint.counters["rx_errors"]
-            if frame is not None:
-                self._on_frame(frame)
+            self._handle(self.endpoint.receive(timeout))
             if until is None or self._stop.is_set():
                 return
+
+    def _handle(self, frame: Frame | None) -> None:
+        """One received frame (None: nothing came) to the rig; the master's rx_errors follow the link's."""
+        self.rig.counters["rx_errors"] = self.endpoint.counters["rx_errors"]
+        if frame is not None:
+            self._on_frame(frame)
 
     def serve(self, duration: float | None = None) -> None:
         """Run until :meth:`stop` (or ``duration`` s of wall time) in the calling thread."""
@@ -111,6 +131,10 @@ class TwinNode:
                 return
             deadline = time.perf_counter()
             while not self._stop.is_set() and (give_up is None or deadline < give_up):
+                lag = time.perf_counter() - deadline
+                self.max_lag = max(self.max_lag, lag)
+                if lag > SAMPLE_TIME:
+                    self.rig.counters["late_samples"] += 1
                 self._broadcast(self.rig.begin_tick())
                 self._drain(deadline + COMMAND_WINDOW)
                 self.rig.end_tick()
