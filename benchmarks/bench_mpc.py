@@ -86,7 +86,7 @@ def do_mpc_controller(mpc: LinearMPC):
     -------
     (controller, set_preview) : do_mpc.controller.MPC, callable
         ``set_preview(z, r)`` loads the preview ``r`` (N + 1,) m with the velocity
-        reference the MPC derives from it and from the estimate ``z`` (4,).
+        reference the MPC derives from it and from the estimate ``z`` (5,).
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

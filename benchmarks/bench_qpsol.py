@@ -82,7 +82,7 @@ CODEGEN_SAMPLES = 20
 
 @dataclass(frozen=True)
 class RecordedQP:
-    """One sample's QP data: estimate (4,), preview (N + 1,) m, previous control V."""
+    """One sample's QP data: estimate (5,), preview (N + 1,) m, previous control V."""
 
     z: np.ndarray
     r: np.ndarray

@@ -86,18 +86,22 @@ def test_mpc_on_the_steps_meets_the_slmc_aligned():
     assert 0.1 * raw_slmc < bound_mm < raw_mpc, (raw_slmc, bound_mm, raw_mpc)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "on the mismatched plant the MPC overshoots each step by 30-57 mm (raw 22.5 mm against the SLMC's aligned "
-    "18.8 mm): the EKF, on the thesis model, underestimates the approach velocity by about 0.2 m/s (14 %), so it brakes late; "
-    "designed on the plant's own linear section (mass, beta, supply, K_v x0.88) it reaches 18.6 mm, "
-    "so the linear design model's error, not the tuning, is what is missing"))
 def test_mpc_on_the_steps_mismatched():
     _check_against_slmc("step", "mismatched", None, ["x"], tenth=False)
 
 
+def test_mpc_on_the_platform_heave_step_mismatched():
+    # the heave step up and back down (1 s and 4 s) of platform-steps on the mismatched plant:
+    # the EKF's gain state and the swing-aware reference monitoring (msplab.mpc) bring the
+    # MPC's raw heave error under the SLMC's delay-aligned one (7 s: 7.7 against 8.3 mm;
+    # without the swing in the hold 8.5 mm)
+    _check_against_slmc("platform-steps", "mismatched", 7.0, ["heave"], tenth=False)
+
+
 @pytest.mark.heavy
-def test_mpc_on_the_platform_steps():
-    _check_against_slmc("platform-steps", None, None, ["heave", "pitch", "roll"], tenth=False)
+@pytest.mark.parametrize("plant", [None, "mismatched"])
+def test_mpc_on_the_platform_steps(plant):
+    _check_against_slmc("platform-steps", plant, None, ["heave", "pitch", "roll"], tenth=False)
 
 
 def test_compare_cli_over_can(capsys):

@@ -1,6 +1,7 @@
 """The simplified linear model (5.19)-(5.24) against Table B.2 and independent derivations."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -72,7 +73,7 @@ def test_stiffness_schedule_matches_the_nonlinear_models_linearisation():
     import casadi as ca
 
     from msplab.models.actuator import actuator, equilibrium_pressures
-    from msplab.models.linear import stiffness_scale
+    from msplab.models.linear import natural_frequency, stiffness_scale
 
     a = dataclasses.replace(preset("thesis").actuator, F_static=0.0, F_coulomb=0.0)
     ode = actuator(a, friction="smooth").ode
@@ -87,3 +88,6 @@ def test_stiffness_schedule_matches_the_nonlinear_models_linearisation():
     for x in (0.02, 0.05, 0.3, 1.0, 1.15, 1.19):
         assert stiffness_scale(a, x) == pytest.approx(wn2(x) / wn2(0.6), rel=1e-3)
     assert stiffness_scale(a, 0.6) == 1.0 and stiffness_scale(a, 1.19) > 10.0
+    # and the mid-stroke frequency itself (what the MPCs' reference monitoring takes the
+    # closed-valve swing v / w_n from)
+    assert natural_frequency(a) == pytest.approx(math.sqrt(wn2(0.6)), rel=1e-3)

@@ -11,7 +11,7 @@ import pytest
 from msplab import twin
 from msplab.models.linear import linear_model
 from msplab.models.parameters import preset
-from msplab.mpc.observer import QUANTISATION_VARIANCE, EKF, ObserverTuning, linear_observer_model
+from msplab.mpc.observer import GAIN_PRIOR, QUANTISATION_VARIANCE, EKF, ObserverTuning, linear_observer_model
 from msplab.platform.controller import ControllerError, make_controller
 from msplab.platform.loop import run
 from msplab.platform.metrics import best_delay, rms
@@ -26,17 +26,23 @@ def test_quantisation_variance_is_q_squared_over_twelve():
     assert ObserverTuning(noise_std=1e-4).R == pytest.approx(1.1295e-8 + 1e-8, rel=1e-4)
 
 
-def test_observer_model_is_the_zoh_linear_model_with_an_input_offset():
-    """One sample of the augmented model with offset d equals the ZOH model driven by u + d."""
+def test_observer_model_is_the_zoh_linear_model_with_an_input_offset_and_gain():
+    """One sample of the augmented model with offset d and gain g equals the ZOH model driven by g u + d."""
     model = linear_model(preset("thesis").linear)
     Ad, Bd, _ = model.discrete()
     m = linear_observer_model(model)
-    z = np.array([0.6, 0.1, -0.5, 0.2])
-    np.testing.assert_allclose(np.asarray(m.f(z, 0.3)).ravel()[:3], Ad @ z[:3] + Bd[:, 0] * (0.3 + 0.2), rtol=1e-13)
-    assert float(m.f(z, 0.3)[3]) == 0.2  # the offset is a random walk: its prediction is itself
-    # Q = G diag(sigma_u^2, sigma_d^2) G^T: the offset's own variance is sigma_d^2
+    z = np.array([0.6, 0.1, -0.5, 0.2, 1.3])
+    np.testing.assert_allclose(np.asarray(m.f(z, 0.3)).ravel()[:3], Ad @ z[:3] + Bd[:, 0] * (1.3 * 0.3 + 0.2), rtol=1e-13)
+    # the offset and the gain are random walks: their predictions are themselves
+    assert float(m.f(z, 0.3)[3]) == 0.2 and float(m.f(z, 0.3)[4]) == 1.3
+    # Q = G diag(sigma_u^2, sigma_d^2, sigma_g^2) G^T: the offset's and the gain's own variances
     assert m.Q[3, 3] == pytest.approx(ObserverTuning().sigma_d ** 2)
+    assert m.Q[4, 4] == pytest.approx(ObserverTuning().sigma_g ** 2)
     assert m.Q[2, 2] == pytest.approx((Bd[2, 0] * ObserverTuning().sigma_u) ** 2)
+    # it starts at the design's gain; without the gain's random walk the gain stays there
+    assert EKF(m).z[4] == 1.0 and EKF(m).P[4, 4] == pytest.approx(GAIN_PRIOR**2)
+    fixed = EKF(linear_observer_model(model, ObserverTuning(sigma_g=0.0)))
+    assert fixed.P[4, 4] == 0.0 and fixed.model.Q[4, 4] == 0.0
 
 
 def test_ekf_step_function_equals_filterpy():
@@ -66,6 +72,27 @@ def test_ekf_recovers_an_input_offset_on_the_linear_model():
         ekf.step(y, 0.1 * math.sin(2 * k * 0.01))
         s = Ad @ s + Bd[:, 0] * (0.1 * math.sin(2 * k * 0.01) + 0.2)
     assert ekf.z[3] == pytest.approx(0.2, abs=0.01)
+
+
+@pytest.mark.parametrize("ratio", [0.6, 1.25])
+def test_ekf_recovers_a_velocity_gain_on_the_linear_model(ratio):
+    """A plant that is the design model with its input gain ``ratio`` times the design's K_v
+    (a supply or a valve unlike the design's) and a 0.1 V offset, driven by a control that
+    keeps changing: the gain state converges to the ratio and the offset to 0.1 V, each
+    within three of its own reported standard deviations and to a tenth of its initial
+    error (the states are observable through the velocity the changing control makes)."""
+    model = linear_model(preset("thesis").linear)
+    Ad, Bd, _ = model.discrete()
+    ekf = EKF(linear_observer_model(model))
+    s = np.array([0.6, 0.0, 0.0])
+    for k in range(1000):
+        u = 0.5 * math.sin(3 * k * 0.01) + 0.3 * math.copysign(1.0, math.sin(0.7 * k * 0.01))
+        y = round(s[0] / twin.ENCODER_STEP) * twin.ENCODER_STEP
+        ekf.step(y, u)
+        s = Ad @ s + Bd[:, 0] * (ratio * u + 0.1)
+    sd_g, sd_d = math.sqrt(ekf.P[4, 4]), math.sqrt(ekf.P[3, 3])
+    assert abs(ekf.z[4] - ratio) < min(3 * sd_g, 0.1 * abs(1.0 - ratio)), (ekf.z[4], sd_g)
+    assert abs(ekf.z[3] - 0.1) < min(3 * sd_d, 0.1 * 0.1), (ekf.z[3], sd_d)
 
 
 def test_mpc_tracks_without_lag_on_its_own_linear_model():
@@ -183,12 +210,12 @@ def _strokes(heave, pitch, roll):
 def test_lqr_limit_of_the_unconstrained_mpc():
     """Without active constraints the MPC is a linear law u = -K z + sum F_j r_j + G u_prev.
     Its QP solution at two states must then differ by exactly K (z_a - z_b): superposition,
-    checked at states far from every bound (with the spring fixed at its mid-stroke value:
-    scheduled on the position, the law is not linear in it)."""
+    checked at states far from every bound (with the spring fixed at its mid-stroke value and
+    the gain at a fixed estimate: the law is not linear in the scheduled position nor in the gain)."""
     ctrl = make_controller("mpc", deadline=math.inf, scheduled=False)
     r = np.full(ctrl.preview, 0.6)
-    z0 = np.array([0.6, 0.0, 0.0, 0.0])
-    dz = np.array([1e-3, 0.01, 0.05, 0.01])
+    z0 = np.array([0.6, 0.0, 0.0, 0.0, 0.8])
+    dz = np.array([1e-3, 0.01, 0.05, 0.01, 0.0])
     U0, ok0, _ = ctrl.solve(z0, r, 0.0)
     Ua, oka, _ = ctrl.solve(z0 + dz, r, 0.0)
     Ub, okb, _ = ctrl.solve(z0 + 2 * dz, r, 0.0)
@@ -217,7 +244,7 @@ def test_qp_through_bound_arrays_equals_an_ordinary_call():
 
     ctrl = make_controller("mpc", "thesis")
     P = ctrl.problem
-    z = np.array([0.55, 0.3, -1.5, 0.04])
+    z = np.array([0.55, 0.3, -1.5, 0.04, 0.8])
     r = 0.6 + 0.1 * np.sin(np.arange(P.horizon + 1) * 0.05)
     U, ok, _ = ctrl.solve(z, r, 0.2)
     p = np.concatenate([z, r[1:], [0.2]])

@@ -106,7 +106,7 @@ class MPCRecord:
         Measured positions, m.
     u_prev : ndarray, shape (N,)
         Control held over the sample before, V (the EKF's predict input).
-    z : ndarray, shape (N, 4)
+    z : ndarray, shape (N, 5)
         The EKF's estimate after its update, as the QP got it.
     r : ndarray, shape (N, H + 1)
         Reference previews, m.

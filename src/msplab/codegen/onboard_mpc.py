@@ -59,7 +59,7 @@ class CompiledEKF:
         self._started = False
 
     def step(self, y: float, u_prev: float) -> np.ndarray:
-        """Estimate (4,) after the predict with ``u_prev`` (V) and the update with ``y`` (m)."""
+        """Estimate (5,) after the predict with ``u_prev`` (V) and the update with ``y`` (m)."""
         z, P, u, y_in = self._step.inputs
         if not self._started:
             estimate = self.ekf.step(y, u_prev)

@@ -92,17 +92,25 @@ def stiffness_scale(actuator: ActuatorParameters, x):
     stays. ``tests/test_linear.py`` checks it against the eigenvalues of the nonlinear
     model's Jacobian (5.12-5.18).
     """
+    return _spring(actuator, x) / _spring(actuator, 0.5 * actuator.stroke)
+
+
+def natural_frequency(actuator: ActuatorParameters) -> float:
+    """w_n of the actuator at rest at mid-stroke, rad/s: ``sqrt(k / M)`` with the chambers'
+    spring ``k = kappa (p_A A_A^2 / V_A + p_B A_B^2 / V_B)`` at their rest pressures (that of
+    :func:`stiffness_scale`) and the moving mass ``M``: the frequency at which the piston
+    swings with the valve closed, its amplitude ``v / w_n`` from a velocity ``v``."""
+    return math.sqrt(actuator.kappa * _spring(actuator, 0.5 * actuator.stroke) / actuator.mass)
+
+
+def _spring(a: ActuatorParameters, position):
+    """``p_A A_A^2 / V_A + p_B A_B^2 / V_B`` at ``position`` (m) with the rest pressures, N/m per kappa."""
     from msplab.models.actuator import equilibrium_pressures
 
-    a = actuator
     p_A, p_B = equilibrium_pressures(a)
-
-    def spring(position):
-        V_A = a.dead_volume_A + a.area_A * position
-        V_B = a.dead_volume_B + a.area_B * (a.stroke - position)
-        return p_A * a.area_A**2 / V_A + p_B * a.area_B**2 / V_B
-
-    return spring(x) / spring(0.5 * a.stroke)
+    V_A = a.dead_volume_A + a.area_A * position
+    V_B = a.dead_volume_B + a.area_B * (a.stroke - position)
+    return p_A * a.area_A**2 / V_A + p_B * a.area_B**2 / V_B
 
 
 def linear_model(params: LinearParameters) -> LinearModel:

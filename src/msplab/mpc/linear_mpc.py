@@ -1,13 +1,14 @@
 """Linear MPC of one actuator with reference preview, on the EKF's estimate.
 
-Per 10 ms sample k, with the EKF estimate ``z = (x, xdot, xddot, d)`` of
+Per 10 ms sample k, with the EKF estimate ``z = (x, xdot, xddot, d, g)`` of
 :mod:`msplab.mpc.observer`, the preview ``r[0..N]`` (m) and the control ``u_prev`` (V)
 held over the last sample, the controller solves the QP over the controls
 ``U = (u_0 .. u_{N-1})`` (V, after the friction function)::
 
     min  sum_{j=1..N}  q_x (x_j - r_j)^2 + q_v (xdot_j - rdot_j)^2
        + sum_{j=0..N-1} r_du (u_j - u_{j-1})^2 + r_u u_j^2              (u_{-1} = u_prev)
-    s.t. z_{j+1} = Phi z_j + Gamma u_j,  z_0 = z                      (linear model + offset)
+    s.t. z_{j+1} = Phi z_j + Gamma g u_j,  z_0 = z                    (linear model + offset,
+                                                                       the estimated gain g)
          -(5 - V_low) <= u_j <= 5 - V_hi                              (the friction function's
                                                                        linear range: valve 0..10 V)
          |u_j - u_{j-1}| <= du_max                                    (input rate, if finite)
@@ -45,11 +46,17 @@ counted in :attr:`LinearMPC.fallbacks` by reason.
 
 Reference monitoring
 --------------------
-As the SLMC's (section 6.4), with the preview: once the reference has been constant for
-more than ``hold_steps`` samples, the whole preview equals it, and ``|r_0 - y| <
-hold_band``, the valve is closed (stick-slip would otherwise make a limit cycle about a
-fixed set point). A step coming into the preview releases the hold, so the move starts
-before the step.
+As the SLMC's (section 6.4), with the preview and the estimated velocity: once the
+reference has been constant for more than ``hold_steps`` samples, the whole preview equals
+it, and ``|r_0 - y| + |xdot| / w_n < hold_band`` (:attr:`MPCSettings.hold_swing`; without
+it ``|r_0 - y| < hold_band``), the valve is closed (stick-slip would
+otherwise make a limit cycle about a fixed set point). ``|xdot| / w_n`` is how far the
+piston swings on its pneumatic spring once the valve closes (``w_n`` the design model's at
+mid-stroke, its softest): a piston crossing the band fast is not at the set point, and
+closing the valve then let it swing out and the MPC reopen it, reversing the valve at every
+crossing (``step`` on the ``mismatched`` plant: 3.9 reversals/s against 5.9 and 18.3 mm raw
+RMS; ``platform-steps`` heave 4.83 mm against 5.40). A step coming into the preview releases
+the hold, so the move starts before the step.
 """
 
 from __future__ import annotations
@@ -69,7 +76,9 @@ from msplab.models.friction_function import valve_expr
 from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
-from msplab.mpc.observer import EKF, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices
+from msplab.mpc.observer import (
+    EKF, STATE_NAMES, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices,
+)
 from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 from msplab.platform.slmc import SLMC
 
@@ -77,6 +86,8 @@ SOLVERS = ("daqp", "qrqp", "qpoases", "proxqp", "highs")
 """``casadi.qpsol`` plugins the MPC accepts: those this CasADi ships that solve its QP to the
 active-set answer (``benchmarks/bench_qpsol.py``; osqp at its default tolerances missed daqp's
 first control by up to 1.3 V, hpipm needs the states among the variables)."""
+N_STATES = len(STATE_NAMES)
+"""Entries of the estimate the QP takes (:data:`msplab.mpc.observer.STATE_NAMES`)."""
 FALLBACKS = ("slmc", "closed")
 """What a failed or late solve falls back to."""
 FALLBACK_REASONS = ("solver", "deadline")
@@ -122,13 +133,17 @@ class MPCSettings:
     hold_steps: int = 10
     """Reference monitoring engages after this many samples of a constant reference."""
     hold_band: float = 2.0e-3
-    """... while the measured error is below this, m."""
+    """... while the measured error (with ``hold_swing`` plus the closed-valve swing) is below this, m."""
+    hold_swing: bool = True
+    """Count the swing ``|xdot| / w_n`` a closed valve leaves into the hold band (module docstring)."""
     sigma_u: float = ObserverTuning.sigma_u
     """Observer: input-equivalent process noise, V (:class:`ObserverTuning`)."""
     sigma_d: float = ObserverTuning.sigma_d
     """Observer: offset random walk per sample, V."""
     noise_std: float = 0.0
     """Observer: encoder noise on top of quantisation, m."""
+    sigma_g: float = ObserverTuning.sigma_g
+    """Observer: the input gain's random walk per sample (0: the gain stays the design's)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 2 <= self.horizon <= 200):
@@ -153,12 +168,12 @@ class MPCSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ControllerError(f"MPCSettings.{name} = {value!r}: must be an integer >= 1")
-        ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std)
+        ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std, self.sigma_g)
 
     @property
     def tuning(self) -> ObserverTuning:
         """The observer's noise figures."""
-        return ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std)
+        return ObserverTuning(self.sigma_u, self.sigma_d, self.noise_std, self.sigma_g)
 
 
 def solver_options(settings: MPCSettings) -> dict[str, Any]:
@@ -182,7 +197,7 @@ class MPCProblem:
     Attributes
     ----------
     solver : casadi.Function
-        ``casadi.qpsol`` over ``(U, e)`` (N + 1,) with parameter ``p = (z[4], r[1..N], u_prev)``.
+        ``casadi.qpsol`` over ``(U, e)`` (N + 1,) with parameter ``p = (z[5], r[1..N], u_prev)``.
     qp : dict
         The QP's expressions as handed to ``casadi.qpsol`` (``x``, ``p``, ``f``, ``g``), so
         that other solvers can be given exactly the same problem.
@@ -203,7 +218,7 @@ class MPCProblem:
 
     @property
     def n_params(self) -> int:
-        return 4 + self.horizon + 1
+        return N_STATES + self.horizon + 1
 
 
 def build_problem(
@@ -215,7 +230,7 @@ def build_problem(
     N = settings.horizon
     U = ca.SX.sym("U", N)
     eps = ca.SX.sym("eps")  # stroke-margin slack, m
-    z0 = ca.SX.sym("z", 4)
+    z0 = ca.SX.sym("z", N_STATES)
     r = ca.SX.sym("r", N)  # r_1 .. r_N
     u_prev = ca.SX.sym("u_prev")
     p = ca.vertcat(z0, r, u_prev)
@@ -226,10 +241,11 @@ def build_problem(
     else:
         x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
         Phi, Gamma = (ca.substitute(m, x, z0[0]) for m in (Phi_x, Gamma_x))
+    Gamma = Gamma * z0[4]  # the estimated gain: the QP's Hessian is a function of p
     # a step's finite difference asks for a velocity the valve cannot give: the reference
     # velocity is limited to the model's steady velocity at full opening each way
     v_lo, v_hi = -model.Kv * (5.0 - V_low), model.Kv * (5.0 - V_hi)
-    z = z0
+    z = z0[:4]
     cost = 0
     rate_rows, stroke_rows = [], []
     last = u_prev
@@ -303,12 +319,14 @@ class LinearMPC:
         QPs solved since reset.
     solve_times : list of float
         Wall time of each solve, s (since reset).
-    estimate : ndarray, shape (4,)
+    estimate : ndarray, shape (5,)
         The EKF's estimate of the last step.
     u : float
         Control of the last step, V (0 while the valve is held closed).
     held : bool
         Reference monitoring closed the valve on the last step.
+    coast_wn : float
+        The design model's natural frequency at mid-stroke, rad/s (reference monitoring's swing).
     """
 
     def __init__(
@@ -333,6 +351,7 @@ class LinearMPC:
             self._qp.inputs[names.index(name)][:] = value
         self._qp_p = self._qp.inputs[names.index("p")]
         self.observer = EKF(linear_observer_model(model, settings.tuning, scale=scale))
+        self.coast_wn = model.wn
         self.fallback = fallback
         self.preview = settings.horizon + 1
         self._u_lo, self._u_hi = -(5.0 - control.V_low), 5.0 - control.V_hi
@@ -374,7 +393,7 @@ class LinearMPC:
         self.fallbacks: Counter = Counter()
         self.solves = 0
         self.solve_times: list[float] = []
-        self.estimate = np.zeros(4)
+        self.estimate = self.observer.z
         self.u = 0.0
         self.held = False
 
@@ -391,7 +410,7 @@ class LinearMPC:
         return arr
 
     def solve(self, z: np.ndarray, r: np.ndarray, u_prev: float) -> tuple[np.ndarray, bool, float]:
-        """Solve the QP for estimate ``z`` (4,), preview ``r`` (N + 1,) m and ``u_prev`` V.
+        """Solve the QP for estimate ``z`` (5,), preview ``r`` (N + 1,) m and ``u_prev`` V.
 
         Returns
         -------
@@ -400,9 +419,9 @@ class LinearMPC:
         """
         N = self.settings.horizon
         p = self._qp_p
-        p[:4] = z
-        p[4 : 4 + N] = r[1 : N + 1]
-        p[4 + N] = u_prev
+        p[:N_STATES] = z
+        p[N_STATES : N_STATES + N] = r[1 : N + 1]
+        p[N_STATES + N] = u_prev
         start = time.perf_counter()
         U = self._qp.evaluate()[0].copy()
         seconds = time.perf_counter() - start
@@ -447,7 +466,8 @@ class LinearMPC:
         else:
             self._same = 1
         self._r_prev = ref[0]
-        if s.reference_monitoring and self._same > s.hold_steps and abs(ref[0] - y) < s.hold_band:
+        coast = abs(z[1]) / self.coast_wn if s.hold_swing else 0.0  # the closed-valve swing, m
+        if s.reference_monitoring and self._same > s.hold_steps and abs(ref[0] - y) + coast < s.hold_band:
             self.held = True
             self._u_prev = self.u = 0.0
             return VALVE_CLOSED
@@ -464,7 +484,7 @@ class LinearMPC:
         return float(valve_expr(u, self.control.V_hi, self.control.V_low))
 
     def step_function(self, solver=None) -> ca.Function:
-        """``mpc_step(z[4], r[N+1], u_prev, U0[N+1], lam_x0[N+1], lam_g0[m]) -> (u_valve, u, U[N+1], lam_x[N+1], lam_g[m])``.
+        """``mpc_step(z[5], r[N+1], u_prev, U0[N+1], lam_x0[N+1], lam_g0[m]) -> (u_valve, u, U[N+1], lam_x[N+1], lam_g[m])``.
 
         The QP solve and friction function of one sample (no observer, no fallback) as a
         CasADi Function for code generation. The warm-start inputs are passed to the solver;
@@ -480,7 +500,7 @@ class LinearMPC:
         P = self.problem
         N = P.horizon
         m = P.lbg.size
-        z, r, u_prev = ca.MX.sym("z", 4), ca.MX.sym("r", N + 1), ca.MX.sym("u_prev")
+        z, r, u_prev = ca.MX.sym("z", N_STATES), ca.MX.sym("r", N + 1), ca.MX.sym("u_prev")
         U0, lx, lg = ca.MX.sym("U0", N + 1), ca.MX.sym("lam_x0", N + 1), ca.MX.sym("lam_g0", m)
         sol = (solver or P.solver)(
             x0=U0, p=ca.vertcat(z, r[1:], u_prev), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg, lam_x0=lx, lam_g0=lg

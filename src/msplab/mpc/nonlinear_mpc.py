@@ -60,20 +60,21 @@ import casadi as ca
 import numpy as np
 
 from msplab.compiled import compile_function
+from msplab.models.linear import natural_frequency
 from msplab.models.parameters import SAMPLE_TIME, ActuatorParameters, ControlParameters, Parameters
 from msplab.mpc.linear_mpc import LinearMPC, MPCSettings, design_inputs, solver_options
 from msplab.mpc.pressure_observer import PressureTuning, design_sample, pressure_ekf
 from msplab.platform.controller import ControllerError
 from msplab.twin import RUNTIME_FIELDS, cylinder_actuators
 
-_NOT_NMPC = ("scheduled", "sigma_u")
+_NOT_NMPC = ("scheduled", "sigma_u", "sigma_g")
 """:class:`MPCSettings` fields of the linear model only (the nonlinear model has its own
 spring and its own process noise)."""
 
 
 @dataclass(frozen=True)
 class NMPCSettings(MPCSettings):
-    """The linear MPC's settings (:class:`MPCSettings`, except ``scheduled`` and ``sigma_u``)
+    """The linear MPC's settings (:class:`MPCSettings`, except ``scheduled``, ``sigma_u`` and ``sigma_g``)
     and the nonlinear model's (SI units, V for voltages)."""
 
     sigma_force: float = PressureTuning.sigma_force
@@ -82,6 +83,10 @@ class NMPCSettings(MPCSettings):
     """Observer: std of each chamber's white pressure change per sample, Pa."""
     smoothing: float = 0.01
     """Width of the tanh that smooths the friction function's jump at u = 0 in the prediction, V."""
+    hold_swing: bool = False
+    """As :attr:`MPCSettings.hold_swing`, off: on the NMPC it made the mismatched steps worse
+    (``step`` 18.58 against 18.50 mm, ``platform-steps`` heave 6.94 against 6.69 mm, roll
+    0.289 against 0.279 deg) for fewer reversals (2.7 against 3.8 per s)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -270,6 +275,7 @@ class NonlinearMPC(LinearMPC):
         self._bounds = tuple(ca.DM(b) for b in (self.problem.lbx, self.problem.ubx, self.problem.lbg, self.problem.ubg))
         self._defaults = [ca.DM()] * 5
         self.observer = pressure_ekf(actuator, control, settings.tuning)
+        self.coast_wn = natural_frequency(actuator)
         self.fallback = fallback
         self.preview = settings.horizon + 1
         self._u_lo, self._u_hi = -(5.0 - control.V_low), 5.0 - control.V_hi

@@ -1,18 +1,25 @@
-"""The EKF observer of one actuator: position, velocity, acceleration and an input offset.
+"""The EKF observer of one actuator: position, velocity, acceleration, an input offset and gain.
 
 Model
 -----
 The linear model of :mod:`msplab.models.linear` (5.23, states ``s = (x, xdot, xddot)``,
 input the control ``u`` after the friction function), discretised by zero-order hold at
-10 ms, with an input-disturbance state ``d`` (V) added to the control::
+10 ms, with an input-disturbance state ``d`` (V) added to the control and a gain state
+``g`` (dimensionless) multiplying it::
 
-    s[k+1] = Ad s[k] + Bd (u[k] + d[k])
+    s[k+1] = Ad s[k] + Bd (g[k] u[k] + d[k])
     d[k+1] = d[k] + w_d[k]                    (random walk)
+    g[k+1] = g[k] + w_g[k]                    (random walk, from 1: the design's K_v)
     y[k]   = x[k] + v[k]                      (encoder)
 
-``d`` absorbs whatever makes the plant's velocity differ from ``K_v u`` at low frequency
-(valve offsets not matching the friction function's, a load, a gain error), so a
-controller that subtracts it tracks without a steady offset. Filtering runs through
+``d`` absorbs whatever makes the plant's velocity differ from ``K_v u`` by a constant at
+low frequency (valve offsets not matching the friction function's, a load), so a
+controller that subtracts it tracks without a steady offset. ``g`` is the plant's velocity
+gain over the design's ``K_v``: a supply pressure, a mass or a valve unlike the design's
+change the velocity in proportion to the opening, which no constant offset can absorb (on a
+step at full opening an offset-only filter takes the missing velocity for an offset and
+keeps it when the valve turns to brake). The two are told apart by the control's changes:
+at rest with the valve still, ``g`` is not observable and only its variance grows. Filtering runs through
 filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter`, with the state transition and
 its Jacobian from CasADi (``predict_x`` is overridden, as filterpy's docs suggest for a
 nonlinear transition); for this linear model the Jacobian is constant and the EKF is the
@@ -25,10 +32,12 @@ Tuning
 - Process noise: the model's error is carried as an input-equivalent white noise ``w_u``
   (V, std ``sigma_u``) on the control, entering through ``Bd`` like the control does,
   and the disturbance's random walk ``w_d`` (V per sample, std ``sigma_d``):
-  ``Q = G diag(sigma_u^2, sigma_d^2) G^T`` with ``G = [[Bd, 0], [0, 1]]``. ``sigma_u``
-  sets how much the filter trusts the model's acceleration between counts, ``sigma_d``
-  how fast the offset estimate follows a change (its time constant is set by the ratio
-  ``sigma_d / sigma_u`` and R).
+  and the gain's (``w_g``, per sample, std ``sigma_g``):
+  ``Q = G diag(sigma_u^2, sigma_d^2, sigma_g^2) G^T`` with ``G = [[Bd, 0, 0], [0, 1, 0],
+  [0, 0, 1]]``. ``sigma_u`` sets how much the filter trusts the model's acceleration
+  between counts, ``sigma_d`` how fast the offset estimate follows a change (its time
+  constant is set by the ratio ``sigma_d / sigma_u`` and R), ``sigma_g`` the gain's.
+  ``sigma_g = 0`` (with the gain's initial variance 0) keeps ``g = 1``: the offset-only filter.
 
 Sample order: at sample k the filter predicts with the control held over the previous
 sample, then updates with the position read at k; the controller then acts on the
@@ -52,8 +61,11 @@ from msplab.twin import ENCODER_STEP
 QUANTISATION_VARIANCE = ENCODER_STEP**2 / 12.0
 """Variance of the encoder's rounding error, m^2 (q^2 / 12)."""
 
-STATE_NAMES = ("x", "xdot", "xddot", "d")
-"""Observer states: position m, velocity m/s, acceleration m/s^2, input offset V."""
+GAIN_PRIOR = 0.2
+"""Std of the gain state's initial value about 1 (the design's K_v within 20 %, one sigma)."""
+
+STATE_NAMES = ("x", "xdot", "xddot", "d", "g")
+"""Observer states: position m, velocity m/s, acceleration m/s^2, input offset V, input gain (1)."""
 
 
 @dataclass(frozen=True)
@@ -66,9 +78,11 @@ class ObserverTuning:
     """Std of the offset's random walk per 10 ms sample, V."""
     noise_std: float = 0.0
     """Std of the encoder noise on top of quantisation, m."""
+    sigma_g: float = 0.01
+    """Std of the gain's random walk per 10 ms sample (dimensionless; 0: the gain stays 1)."""
 
     def __post_init__(self) -> None:
-        for name in ("sigma_u", "sigma_d", "noise_std"):
+        for name in ("sigma_u", "sigma_d", "noise_std", "sigma_g"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"ObserverTuning.{name} = {value!r}: must be finite and >= 0")
@@ -145,6 +159,9 @@ class ObserverModel:
     fF, hH : casadi.Function
         ``fF(z, u) -> (z_next, dfdz)`` and ``hH(z) -> (y, dhdz)``: each pair in one call
         (what the filter runs per sample).
+    z0, P0 : ndarray, shape (n,), or None
+        The state an :class:`EKF` on the model starts from and the diagonal of its initial
+        covariance (None: :class:`EKF`'s defaults).
     Q : ndarray, shape (n, n)
         Process noise covariance per sample.
     R : float or ndarray, shape (m, m)
@@ -159,6 +176,8 @@ class ObserverModel:
     R: float
     fF: ca.Function
     hH: ca.Function
+    z0: np.ndarray | None = None
+    P0: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -169,32 +188,38 @@ class ObserverModel:
 def linear_observer_model(
     model: LinearModel, tuning: ObserverTuning = ObserverTuning(), dt: float = SAMPLE_TIME, scale=None
 ) -> ObserverModel:
-    """The offset-augmented linear model (module docstring) for ``model`` at ``dt`` (s).
+    """The offset- and gain-augmented linear model (module docstring) for ``model`` at ``dt`` (s).
 
     ``scale``: None for the mid-stroke model (5.20); else ``scale(x)`` (e.g.
     :func:`msplab.models.linear.stiffness_scale`) schedules the spring on the estimated
     position (:func:`scheduled_matrices`), and the filter is an EKF proper: its Jacobian
-    carries the derivative of the transition with respect to the position.
+    carries the derivative of the transition with respect to the position (and, with the
+    gain state, to the gain). It starts at rest with ``g = 1`` (the design's ``K_v``),
+    the gain's initial variance (0.2)^2, or 0 for ``tuning.sigma_g = 0``.
     """
     Phi, Gamma = augmented_matrices(model, dt)
-    z, u = ca.SX.sym("z", 4), ca.SX.sym("u")
+    z, u = ca.SX.sym("z", 5), ca.SX.sym("u")
+    u_gain = z[4] * u  # the control through the plant's gain, before the offset
     if scale is None:
-        z_next = ca.mtimes(ca.DM(Phi), z) + ca.DM(Gamma) * u
+        z4_next = ca.mtimes(ca.DM(Phi), z[:4]) + ca.DM(Gamma) * u_gain
     else:
         x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
-        z_next = ca.substitute(ca.mtimes(Phi_x, z) + Gamma_x * u, x, z[0])
+        z4_next = ca.substitute(ca.mtimes(Phi_x, z[:4]) + Gamma_x * u_gain, x, z[0])
+    z_next = ca.vertcat(z4_next, z[4])
     f = ca.Function("observer_f", [z, u], [z_next], ["z", "u"], ["z_next"])
     F = ca.Function("observer_F", [z, u], [ca.jacobian(z_next, z)], ["z", "u"], ["dfdz"])
     h = ca.Function("observer_h", [z], [z[0]], ["z"], ["y"])
     H = ca.Function("observer_H", [z], [ca.jacobian(z[0], z)], ["z"], ["dhdz"])
-    G = np.zeros((4, 2))
+    G = np.zeros((5, 3))
     G[:3, 0:1] = Gamma[:3]
-    G[3, 1] = 1.0
-    Q = G @ np.diag([tuning.sigma_u**2, tuning.sigma_d**2]) @ G.T
+    G[3, 1] = G[4, 2] = 1.0
+    Q = G @ np.diag([tuning.sigma_u**2, tuning.sigma_d**2, tuning.sigma_g**2]) @ G.T
     # dense outputs: the filter evaluates them into bound arrays (compiled.BufferedCall)
     fF = ca.Function("observer_fF", [z, u], [z_next, ca.densify(ca.jacobian(z_next, z))], ["z", "u"], ["z_next", "dfdz"])
     hH = ca.Function("observer_hH", [z], [z[0], ca.densify(ca.jacobian(z[0], z))], ["z"], ["y", "dhdz"])
-    return ObserverModel(f, F, h, H, Q, tuning.R, fF, hH)
+    z0 = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    P0 = np.array([tuning.R, 0.05**2, 1.0**2, 0.3**2, GAIN_PRIOR**2 if tuning.sigma_g > 0.0 else 0.0])
+    return ObserverModel(f, F, h, H, Q, tuning.R, fF, hH, z0, P0)
 
 
 class _CasadiEKF(ExtendedKalmanFilter):
@@ -220,11 +245,11 @@ class EKF:
     model : ObserverModel
         Discrete model, noise covariances.
     P0 : array_like, shape (n,)
-        Initial variances (diagonal of P). Default: position R, velocity (0.05 m/s)^2,
-        acceleration (1 m/s^2)^2, offset (0.3 V)^2.
+        Initial variances (diagonal of P). Default: the model's ``P0``, else position R,
+        velocity (0.05 m/s)^2, acceleration (1 m/s^2)^2, offset (0.3 V)^2, 1 for any further state.
     z0 : array_like, shape (n,) or None
         State the filter starts from (its position replaced by the first measurement);
-        None: zeros (at rest).
+        None: the model's ``z0``, else zeros (at rest).
 
     Attributes
     ----------
@@ -236,6 +261,8 @@ class EKF:
 
     def __init__(self, model: ObserverModel, P0=None, z0=None) -> None:
         self.model = model
+        z0 = model.z0 if z0 is None else z0
+        P0 = model.P0 if P0 is None else P0
         self.z0 = np.zeros(model.n) if z0 is None else np.array(z0, float).reshape(model.n)
         self._dim_z = model.h.size1_out(0)
         if P0 is None:

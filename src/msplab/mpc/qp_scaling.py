@@ -9,8 +9,9 @@ rows by ``R``::
     min  f(D xs)   s.t.  R lbg <= R g(D xs) <= R ubg,  lbx / D <= xs <= ubx / D
 
 with ``D_i = 1 / sqrt(H_ii)`` (unit Hessian diagonal) and ``R_j = 1 / max_i |A_ji D_i|``
-(unit largest entry per row), both at mid-stroke (the Hessian depends on the estimated
-position only through the scheduled spring, so these are constants). ``D`` and ``R`` are
+(unit largest entry per row), both at mid-stroke and the design's gain ``g = 1`` (the
+Hessian depends on the estimate only through the scheduled spring and the estimated gain,
+so these are constants; a gain estimate g scales the controls' Hessian by about g^2). ``D`` and ``R`` are
 positive, so the scaled QP has the same minimiser ``x = D xs`` and the same active set;
 its multipliers are ``lam_x = lam_xs / D`` and ``lam_g = R lam_gs``. At horizon 20 the
 Hessian's condition number at mid-stroke drops from 6.4e6 to 34 (46 at horizon 25).
@@ -88,7 +89,8 @@ def scale_problem(problem: MPCProblem, solver: str, options: dict, stroke: float
     options : dict
         Its options (:func:`msplab.mpc.linear_mpc.solver_options`).
     stroke : float
-        Stroke length, m: the scales are taken with the estimate and the preview at mid-stroke.
+        Stroke length, m: the scales are taken with the estimate and the preview at mid-stroke
+        (gain 1).
 
     Returns
     -------
@@ -98,7 +100,7 @@ def scale_problem(problem: MPCProblem, solver: str, options: dict, stroke: float
     x, p, f, g = qp["x"], qp["p"], qp["f"], qp["g"]
     H, _ = ca.hessian(f, x)
     N = problem.horizon
-    mid = np.concatenate([[0.5 * stroke, 0.0, 0.0, 0.0], np.full(N, 0.5 * stroke), [0.0]])
+    mid = np.concatenate([[0.5 * stroke, 0.0, 0.0, 0.0, 1.0], np.full(N, 0.5 * stroke), [0.0]])  # the design's gain
     H0, A0 = (np.array(m) for m in ca.Function("scales", [p], [H, ca.jacobian(g, x)])(mid))
     D = 1.0 / np.sqrt(np.diag(H0))
     R = 1.0 / np.max(np.abs(A0 * D), axis=1)
