@@ -92,9 +92,9 @@ def test_mpc_on_the_steps_mismatched():
 
 def test_mpc_on_the_platform_heave_step_mismatched():
     # the heave step up and back down (1 s and 4 s) of platform-steps on the mismatched plant:
-    # the EKF's gain state and the swing-aware reference monitoring (msplab.mpc) bring the
-    # MPC's raw heave error under the SLMC's delay-aligned one (7 s: 7.7 against 8.3 mm;
-    # without the swing in the hold 8.5 mm)
+    # the EKF's gain state, the QP predicting with it and the swing-aware reference monitoring
+    # (msplab.mpc.linear_mpc) bring the MPC's raw heave error under the SLMC's delay-aligned one
+    # (7 s: 6.28 against 8.26 mm; 12.54 mm with the offset-only EKF)
     _check_against_slmc("platform-steps", "mismatched", 7.0, ["heave"], tenth=False)
 
 

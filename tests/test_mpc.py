@@ -223,6 +223,28 @@ def test_lqr_limit_of_the_unconstrained_mpc():
     np.testing.assert_allclose(Ub - Ua, Ua - U0, atol=1e-9)
 
 
+def test_the_qp_at_a_gain_is_the_design_qp_in_the_control_the_plant_feels():
+    """With the rate and input weights on g u, the QP at gain g is the design's QP in w = g u:
+    away from every bound its controls times g equal the controls at g = 1 (to the solver's
+    precision). Beyond GAIN_RANGE the gain is clipped: an estimate of 0.1 gives the controls of 0.4."""
+    from msplab.mpc.linear_mpc import GAIN_RANGE
+
+    ctrl = make_controller("mpc", deadline=math.inf)
+    r = 0.6 + 0.02 * np.sin(np.arange(ctrl.preview) * 0.1)
+    z = np.array([0.6, 0.05, 0.2, 0.01, 1.0])
+    U1, ok1, _ = ctrl.solve(z, r, 0.05)
+    for g in (0.5, 1.5):
+        Ug, okg, _ = ctrl.solve(np.append(z[:4], g), r, 0.05 / g)
+        lo, hi = ctrl.problem.lbx[:-1], ctrl.problem.ubx[:-1]
+        assert ok1 and okg and np.all((Ug[:-1] > lo + 0.5) & (Ug[:-1] < hi - 0.5))  # far from the valve's bounds
+        np.testing.assert_allclose(g * Ug[:-1], U1[:-1], atol=1e-9)
+    assert GAIN_RANGE == pytest.approx((0.4, 1.6))
+    low, _, _ = ctrl.solve(np.append(z[:4], 0.1), r, 0.05)
+    floor, _, _ = ctrl.solve(np.append(z[:4], 0.4), r, 0.05)
+    np.testing.assert_allclose(low, floor, rtol=0, atol=1e-12)
+    assert np.max(np.abs(floor - U1)) > 0.1
+
+
 def test_stroke_margin_binds_and_holds_on_the_stroke_limit_scenario():
     """``stroke-limit`` asks for the end stops (0.6 +- 0.6 m). The MPC's stroke constraint
     (10 mm margin, kinematics.STROKE_MARGIN) keeps the measured stroke within three encoder

@@ -78,9 +78,12 @@ def test_ekf_is_earlier_and_closer_than_the_slmc_chain(sine):
 
 def test_ekf_errors_within_its_own_steady_state_deviation(sine):
     model = linear_observer_model(linear_model(resolve(None).linear), MPCSettings().tuning)
-    Phi = np.asarray(model.F(np.zeros(4), 0.0), float)
-    H = np.asarray(model.H(np.zeros(4)), float)
-    prior = scipy.linalg.solve_discrete_are(Phi.T, H.T, model.Q, np.array([[model.R]]))
+    # at u = 0 the gain state is decoupled (its column of F is u Bd = 0) and unobservable, so
+    # the other states' steady covariance is the Riccati solution of the first four alone
+    Phi = np.asarray(model.F(model.z0, 0.0), float)
+    assert not np.any(Phi[:4, 4])
+    Phi, H = Phi[:4, :4], np.asarray(model.H(model.z0), float)[:, :4]
+    prior = scipy.linalg.solve_discrete_are(Phi.T, H.T, model.Q[:4, :4], np.array([[model.R]]))
     post = prior - prior @ H.T @ H @ prior / ((H @ prior @ H.T).item() + model.R)
     ekf = sine.summary["observers"]["ekf"]
     assert ekf["velocity"]["rms"] < np.sqrt(post[1, 1]) * 1e3

@@ -6,7 +6,7 @@ held over the last sample, the controller solves the QP over the controls
 ``U = (u_0 .. u_{N-1})`` (V, after the friction function)::
 
     min  sum_{j=1..N}  q_x (x_j - r_j)^2 + q_v (xdot_j - rdot_j)^2
-       + sum_{j=0..N-1} r_du (u_j - u_{j-1})^2 + r_u u_j^2              (u_{-1} = u_prev)
+       + sum_{j=0..N-1} r_du g^2 (u_j - u_{j-1})^2 + r_u g^2 u_j^2      (u_{-1} = u_prev)
     s.t. z_{j+1} = Phi z_j + Gamma g u_j,  z_0 = z                    (linear model + offset,
                                                                        the estimated gain g)
          -(5 - V_low) <= u_j <= 5 - V_hi                              (the friction function's
@@ -17,6 +17,15 @@ held over the last sample, the controller solves the QP over the controls
     plus  w_1 e + w_2 e^2  in the cost, with w_1 large enough to be an exact penalty: the
     margin holds whenever it can; a state already past it (overshoot, a reference that
     runs into it) leaves the QP feasible and is pulled back as hard as the input allows.
+
+The gain ``g`` is the EKF's (:mod:`msplab.mpc.observer`), clipped to :data:`GAIN_RANGE`.
+The rate and input weights act on ``g u``, the control as the plant feels it: in ``w = g u``
+the QP is then the design's (same weights, bounds ``g`` times the valve's), so the closed
+loop is the designed one at any gain rather than slower by ``g^2`` where the plant is
+weaker. Beyond the range, an estimate says more about what the linear model misses
+(stiction holding the piston against a small control, the spring near the end stops) than
+about the valve's gain: on ``stroke-limit`` on the ``mismatched`` plant the unclipped gain
+fell to 0.13 and the piston ran 8.2 mm past the stroke margin (clipped: 3.0 mm).
 
 ``rdot_j`` is the preview's central difference, limited to the velocities the valve can
 give, ``-K_v (5 - V_low) .. K_v (5 - V_hi)`` (the model's steady velocity at full opening):
@@ -54,9 +63,9 @@ otherwise make a limit cycle about a fixed set point). ``|xdot| / w_n`` is how f
 piston swings on its pneumatic spring once the valve closes (``w_n`` the design model's at
 mid-stroke, its softest): a piston crossing the band fast is not at the set point, and
 closing the valve then let it swing out and the MPC reopen it, reversing the valve at every
-crossing (``step`` on the ``mismatched`` plant: 3.9 reversals/s against 5.9 and 18.3 mm raw
-RMS; ``platform-steps`` heave 4.83 mm against 5.40). A step coming into the preview releases
-the hold, so the move starts before the step.
+crossing (on the ``mismatched`` plant, ``platform-steps``: heave raw RMS 3.83 against 4.01 mm,
+2.4 against 4.2 reversals/s; ``step``: 17.61 against 17.52 mm, 4.4 against 6.5 reversals/s).
+A step coming into the preview releases the hold, so the move starts before the step.
 """
 
 from __future__ import annotations
@@ -77,7 +86,7 @@ from msplab.models.kinematics import STROKE_MARGIN
 from msplab.models.linear import LinearModel, linear_model, stiffness_scale
 from msplab.models.parameters import SAMPLE_TIME, VALVE_CLOSED, ControlParameters, Parameters, resolve
 from msplab.mpc.observer import (
-    EKF, STATE_NAMES, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices,
+    EKF, GAIN_PRIOR, STATE_NAMES, ObserverTuning, augmented_matrices, linear_observer_model, scheduled_matrices,
 )
 from msplab.platform.controller import ControllerError, check_options, cylinder_control, finite_scalar
 from msplab.platform.slmc import SLMC
@@ -88,6 +97,8 @@ active-set answer (``benchmarks/bench_qpsol.py``; osqp at its default tolerances
 first control by up to 1.3 V, hpipm needs the states among the variables)."""
 N_STATES = len(STATE_NAMES)
 """Entries of the estimate the QP takes (:data:`msplab.mpc.observer.STATE_NAMES`)."""
+GAIN_RANGE = (1.0 - 3.0 * GAIN_PRIOR, 1.0 + 3.0 * GAIN_PRIOR)
+"""The gain estimates the QP predicts with (the EKF's prior, three sigma; beyond, clipped)."""
 FALLBACKS = ("slmc", "closed")
 """What a failed or late solve falls back to."""
 FALLBACK_REASONS = ("solver", "deadline")
@@ -241,7 +252,9 @@ def build_problem(
     else:
         x, Phi_x, Gamma_x = scheduled_matrices(model, scale, dt)
         Phi, Gamma = (ca.substitute(m, x, z0[0]) for m in (Phi_x, Gamma_x))
-    Gamma = Gamma * z0[4]  # the estimated gain: the QP's Hessian is a function of p
+    # the estimated gain, within the range the QP trusts (the QP's Hessian is a function of p)
+    gain = ca.fmin(ca.fmax(z0[4], GAIN_RANGE[0]), GAIN_RANGE[1])
+    Gamma = Gamma * gain
     # a step's finite difference asks for a velocity the valve cannot give: the reference
     # velocity is limited to the model's steady velocity at full opening each way
     v_lo, v_hi = -model.Kv * (5.0 - V_low), model.Kv * (5.0 - V_hi)
@@ -251,7 +264,8 @@ def build_problem(
     last = u_prev
     for j in range(N):
         du = U[j] - last
-        cost += settings.r_rate * du**2 + settings.r_input * U[j] ** 2
+        # weights on what the control does (gain x control): the design's closed loop at any gain
+        cost += settings.r_rate * (gain * du) ** 2 + settings.r_input * (gain * U[j]) ** 2
         rate_rows.append(du)
         last = U[j]
         z = ca.mtimes(Phi, z) + Gamma * U[j]
@@ -393,7 +407,7 @@ class LinearMPC:
         self.fallbacks: Counter = Counter()
         self.solves = 0
         self.solve_times: list[float] = []
-        self.estimate = self.observer.z
+        self.estimate = np.zeros(N_STATES)
         self.u = 0.0
         self.held = False
 

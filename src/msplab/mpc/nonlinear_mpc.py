@@ -86,7 +86,8 @@ class NMPCSettings(MPCSettings):
     hold_swing: bool = False
     """As :attr:`MPCSettings.hold_swing`, off: on the NMPC it made the mismatched steps worse
     (``step`` 18.58 against 18.50 mm, ``platform-steps`` heave 6.94 against 6.69 mm, roll
-    0.289 against 0.279 deg) for fewer reversals (2.7 against 3.8 per s)."""
+    0.289 against 0.279 deg, with fewer reversals, 2.7 against 3.8 per s), the nominal ones
+    hardly better (``step`` 13.94 against 13.96 mm, ``platform-steps`` heave 3.50 against 3.53 mm)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
