@@ -105,7 +105,7 @@ def step_function(params, substeps: int = 5, free=FREE, scale=None, friction: st
     residual = actuator_step(params, free, substeps, friction)
     names = free + ((SUPPLY,) if fit_supply else ())
     if scale is None:
-        scale = [getattr(params, n) if n != "mass" else params.mass for n in names]
+        scale = [getattr(params, n) for n in names]
     n = len(names)
     z_old, z_new, u, th = ca.SX.sym("z_old", 4), ca.SX.sym("z_new", 4), ca.SX.sym("u", 2), ca.SX.sym("theta", n)
     phys = th * ca.DM(list(scale))
@@ -131,11 +131,9 @@ def correlation_warnings(residuals: dict, est_std: dict) -> list[str]:
     est_std : dict of str to (float, float)
         Estimate and standard error of each fitted parameter (SI; V for the valve).
     """
-    rho = residuals.get("lag1", float("nan"))
-    if not np.isfinite(rho) or rho <= 0:
-        return []
+    rho = residuals["lag1"]
     factor = float(np.sqrt((1.0 + rho) / max(1.0 - rho, 1e-12)))
-    if factor < CORRELATED:
+    if not factor >= CORRELATED:  # also no lag-1 estimate (NaN: constant residuals)
         return []
     scaled = ", ".join(f"{n} {v:.4g} +- {factor * e:.2g}" for n, (v, e) in est_std.items())
     return [
@@ -171,7 +169,7 @@ def fit_nonlinear(
     params : Parameters
         Prior (start values and every fixed parameter).
     substeps : int
-        Implicit-Euler steps per 10 ms sample.
+        Implicit-Euler steps per 10 ms sample (a whole number >= 1).
     validation_fraction : float
         Tail kept out of the fit and simulated from the fitted state at the split.
     pressure_sigma : float
@@ -180,7 +178,8 @@ def fit_nonlinear(
         IPOPT iteration limit.
     budget : float
         Wall-time budget of all solver runs together, s: past it the fit stops with the best
-        iterate it has, reported as not identified (status ``Time_Budget_Exceeded``).
+        iterate it has, reported as not identified (status ``Time_Budget_Exceeded``). Must be
+        > 0 (``inf``: no limit); the first start always runs, stopped at once by a spent budget.
     valve : bool
         Also estimate the valve's dead band (:data:`VALVE`), started from ``params``.
     friction : str
@@ -198,9 +197,9 @@ def fit_nonlinear(
         Rounding of the stick-slip friction clamp, N (module docstring); the returned
         parameter set carries it as ``F_round``.
     starts : int
-        Most starts of a multi-start: the first from ``params``; while a start fails (its solver
-        neither converges nor runs out of budget) the next scales C_v and the friction forces
-        by 0.7, then 1.4. A converged start is kept over one that stopped unconverged (whose
+        Most starts of a multi-start (a whole number >= 1): the first from ``params``; while a
+        start fails (its solver neither converges nor runs out of budget) the next scales C_v
+        and the friction forces by 0.7, then 1.4. A converged start is kept over one that stopped unconverged (whose
         iterate need not satisfy the model's steps, so its objective is no comparison); among
         starts alike in that, the best objective.
 
@@ -212,6 +211,10 @@ def fit_nonlinear(
     """
     if not (np.isfinite(rounding) and rounding > 0):
         raise ValueError(f"rounding = {rounding!r} N: must be finite and > 0")
+    if not budget > 0:
+        raise ValueError(f"budget = {budget!r} s: must be > 0 (inf: no limit)")
+    if not (int(substeps) == substeps >= 1 and int(starts) == starts >= 1):
+        raise ValueError(f"substeps = {substeps!r}, starts = {starts!r}: each must be a whole number >= 1")
     act = dataclasses.replace(params.actuator, F_round=float(rounding))
     warnings = excitation_warnings(log, min_duration=3.0, stroke=act.stroke)
     N = len(log.t)
@@ -231,7 +234,7 @@ def fit_nonlinear(
         ps = log.p_supply if log.p_supply is not None else np.full(N, act.P_supply)
     free = tuple(n for n in FREE if fit_mass or n != "mass") + (VALVE if valve else ())
     names_theta = free + ((SUPPLY,) if fit_supply else ())
-    start_values = np.array([act.mass if n == "mass" else getattr(act, n) for n in names_theta], float)
+    start_values = np.array([getattr(act, n) for n in names_theta], float)
     scale = np.maximum(np.abs(start_values), [SCALE_FLOOR.get(n, 1e-12) for n in names_theta])
     substeps = int(substeps)
     step = step_function(act, substeps, free, scale, friction, fit_supply)
@@ -266,16 +269,17 @@ def fit_nonlinear(
     theta0 = np.clip(start_values / scale, lb, ub)
     p_lo, p_hi = 0.5 * act.P_atm / 1e5, 1.5 * max(float(np.max(ps)), BOUNDS[SUPPLY][1] if fit_supply else 0.0) / 1e5
     z_bounds = (np.array([-0.05, -5.0, p_lo, p_lo]), np.array([act.stroke + 0.05, 5.0, p_hi, p_hi]))
-    deadline = time.perf_counter() + budget
+    started = time.perf_counter()
+    deadline = started + budget
     sol, tried = None, []
-    for k in range(max(int(starts), 1)):
+    for k in range(int(starts)):
         factor = (1.0, 0.7, 1.4)[k % 3]
         start = theta0.copy()
         for i, n in enumerate(names_theta):
             if n in ("Cv", "F_static", "F_coulomb"):
                 start[i] = np.clip(start[i] * factor, lb[i], ub[i])
         left = deadline - time.perf_counter()
-        if left <= 0:
+        if k and left <= 0:  # the first start always runs (a spent budget stops it at once)
             break
         trial = shooting_fit(
             step, inputs(0, n_fit - 1), Y_nodes, outputs, sigma, start, (lb, ub), z_guess, z_bounds,
@@ -289,7 +293,7 @@ def fit_nonlinear(
         if trial.status in CONVERGED or trial.status == OVER_BUDGET:
             break
     iterations = sum(t["iterations"] for t in tried)
-    solve_time = budget - max(deadline - time.perf_counter(), 0.0)
+    solve_time = time.perf_counter() - started
     theta = sol.theta * scale
     std = sol.std * np.concatenate([scale, _Z_SCALE])
     names = list(names_theta) + ["x0", "v0", "pA0", "pB0"]
