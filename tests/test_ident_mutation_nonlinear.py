@@ -62,6 +62,8 @@ def test_parameter_set_written(report, far, thesis):
     assert report.params.name.startswith("nonlinear fit of ")
     assert (act.Cv, act.F_static, act.F_coulomb, act.beta) == (e["Cv"], e["F_static"], e["F_coulomb"], e["beta"])
     assert act.mass_piston == pytest.approx(e["mass"] - thesis.actuator.mass_load, rel=1e-12)
+    # The clamp's rounding the fit used (ROUNDING), not the prior's 0.05 N.
+    assert act.F_round == nonlinear.ROUNDING != thesis.actuator.F_round
     # The supply was logged, so the prior's is kept.
     assert act.P_supply == thesis.actuator.P_supply
     assert report.params.linear == thesis.linear
@@ -151,3 +153,84 @@ def test_step_function_is_the_twins_sample(far):
     fitted_supply = nonlinear.step_function(a, substeps=1, fit_supply=True)
     r = np.asarray(fitted_supply(z0 / scale, z1 / scale, [6.2, 0.0], np.ones(6)), float).ravel()
     assert np.abs(r).max() < 1e-6
+
+
+def test_defaults_are_the_documented_ones(far_log, thesis):
+    # One iteration at the defaults: five substeps per sample (the module docstring), the
+    # clamp rounded over ROUNDING (0.5 N), the stick-slip law, one start.
+    fitted = nonlinear.fit_nonlinear(far_log, thesis, max_iter=1)
+    assert fitted.extra["substeps"] == 5 and fitted.extra["friction"] == "stick-slip"
+    assert fitted.extra["rounding_N"] == nonlinear.ROUNDING == 0.5
+    assert len(fitted.extra["starts"]) == 1 and fitted.iterations == 1
+    assert fitted.extra["budget_s"] == 120.0
+
+
+def test_rounding_budget_substeps_and_starts_checked(far_log, thesis):
+    rounded = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, rounding=2.0, max_iter=1)
+    assert rounded.extra["rounding_N"] == 2.0
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="rounding = .* N: must be finite and > 0"):
+            nonlinear.fit_nonlinear(far_log, thesis, rounding=bad)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="budget = .* s: must be > 0"):
+            nonlinear.fit_nonlinear(far_log, thesis, budget=bad)
+    for bad in ({"substeps": 0}, {"substeps": 1.5}, {"starts": 0}, {"starts": 2.5}):
+        with pytest.raises(ValueError, match="each must be a whole number >= 1"):
+            nonlinear.fit_nonlinear(far_log, thesis, **bad)
+    # A budget spent before the solver starts: the first start still runs and stops at once.
+    spent = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, budget=1e-9, starts=3)
+    assert spent.status == OVER_BUDGET and spent.iterations == 0 and not spent.identified
+    assert len(spent.extra["starts"]) == 1 and 0 < spent.solve_time < 60.0
+
+
+def test_fit_window_limits(far_log, thesis):
+    # The split may leave exactly 20 samples to fit (300 * (1 - 14/15) = 20), not 19.
+    least = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, validation_fraction=14 / 15, max_iter=1)
+    assert least.extra["samples_fit"] == 20 and least.extra["samples_validation"] == 280
+    with pytest.raises(ValueError, match="leaves 19 of 300 samples"):
+        nonlinear.fit_nonlinear(far_log, thesis, substeps=1, validation_fraction=1 - 19 / 300)
+    # fit_seconds past the split: the window stops at the validation tail (200 of 300).
+    capped = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, fit_seconds=10.0, max_iter=1)
+    assert capped.extra["samples_fit"] == 200 and capped.extra["samples_validation"] == 100
+
+
+def test_reading_held_at_the_priors_end_stop_is_not_a_stuck_encoder(far_log, thesis):
+    # The last half of the log holds its reading with the valve 3 V open: at the end stop of a
+    # cylinder whose stroke ends there (the prior's), that is the stop, not a stuck encoder.
+    x = far_log.x.copy()
+    x[150:] = x[150]
+    u = far_log.u_valve.copy()
+    u[150:] = 8.0
+    held = dataclasses.replace(far_log, x=x, u_valve=u)
+    short = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, stroke=float(x[150, 0]) + 0.005))
+    at_stop = nonlinear.fit_nonlinear(held, short, substeps=1, max_iter=1)
+    assert not any("encoder stuck" in w for w in at_stop.warnings)
+    mid_stroke = nonlinear.fit_nonlinear(held, thesis, substeps=1, max_iter=1)
+    # samples 151-299 repeat sample 150: 149 unchanged readings of 10 ms
+    assert any("encoder stuck: the reading did not change for 1.49 s" in w for w in mid_stroke.warnings)
+
+
+def test_supply_given_is_the_one_modelled(far, thesis):
+    # A log without its supply column and the twin's 6 bar given (the prior's is 7 bar): the
+    # fit recovers the twin as with the supply logged. (Modelled at the prior's 7 bar instead,
+    # IPOPT runs to its 300 iterations and C_v is 7.5 standard errors off.)
+    log = _log(far, supply=False)
+    a = far.actuator
+    right = nonlinear.fit_nonlinear(log, thesis, substeps=1, supply=6e5, budget=60.0)
+    assert right.extra["supply"] == "given" and right.identified
+    for name, truth in (("Cv", a.Cv), ("F_coulomb", a.F_coulomb), ("mass", a.mass)):
+        assert abs(right.estimates[name] - truth) < 4 * right.std[name], name
+
+
+def test_correlated_residuals_warned_with_the_fits_errors(far_log, thesis):
+    # A 2 mm, 0.5 Hz wave added to the reading, which no actuator parameter explains: the
+    # residuals are correlated and the warning scales each reported error by the AR(1) factor.
+    t = far_log.t
+    wavy = dataclasses.replace(far_log, x=far_log.x + 2e-3 * np.sin(np.pi * t)[:, None])
+    fitted = nonlinear.fit_nonlinear(wavy, thesis, substeps=1, max_iter=5)
+    rho = fitted.residuals["lag1"]
+    factor = np.sqrt((1 + rho) / (1 - rho))
+    assert factor > nonlinear.CORRELATED
+    (warning,) = [w for w in fitted.warnings if "residuals are correlated" in w]
+    scaled = ", ".join(f"{n} {fitted.estimates[n]:.4g} +- {factor * fitted.std[n]:.2g}" for n in nonlinear.FREE)
+    assert warning.endswith("scaled: " + scaled)

@@ -36,3 +36,22 @@ def test_ar1_residuals_scale_the_standard_errors_by_the_ar1_factor():
 def test_mildly_correlated_residuals_give_no_warning():
     # rho = 0.75 (the foreign rigs' 6 s logs): factor 2.6, under CORRELATED.
     assert correlation_warnings(residual_stats(_ar1(0.75)), {"Cv": (1e-3, 1e-5)}) == []
+
+
+def test_warning_gives_the_rms_the_encoder_noise_and_every_scaled_error():
+    # Two parameters, joined in the order given; the RMS is the residuals' own standard
+    # deviation and the encoder's is uniform quantisation noise, q / sqrt(12) (q = 15 pi / 128 mm).
+    r = _ar1(0.95)
+    stats = residual_stats(r)
+    factor = np.sqrt((1 + stats["lag1"]) / (1 - stats["lag1"]))
+    (warning,) = correlation_warnings(stats, {"Cv": (1.234e-3, 2.0e-6), "P_supply": (9.35e5, 4.6e3)})
+    assert f"RMS {1e3 * np.std(r):.3g} mm against the encoder's 0.106 mm" in warning
+    assert f"lag-1 autocorrelation {stats['lag1']:.3f}" in warning
+    assert warning.endswith(f"scaled: Cv 0.001234 +- {factor * 2e-6:.2g}, P_supply 9.35e+05 +- {factor * 4.6e3:.2g}")
+
+
+def test_constant_residuals_give_no_warning():
+    # A perfect fit (zero residuals): no lag-1 autocorrelation to judge (NaN), no warning.
+    stats = residual_stats(np.zeros(50))
+    assert np.isnan(stats["lag1"])
+    assert correlation_warnings(stats, {"Cv": (1e-3, 1e-5)}) == []
