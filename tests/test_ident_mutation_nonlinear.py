@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from msplab import twin
-from msplab.identification import experiments, nonlinear
+from msplab.identification import experiments, fitting, nonlinear
 from msplab.identification.fitting import LIMIT_STATUSES, OVER_BUDGET
 
 
@@ -150,6 +150,15 @@ def test_step_function_is_the_twins_sample(far):
     # theta scaled by the values given: theta = 2 for the mass is twice the mass.
     heavier = np.asarray(step(z0 / scale, z1 / scale, [6.2, a.P_supply / 1e5], [1, 1, 1, 1, 2.0]), float).ravel()
     assert np.abs(heavier).max() > 1e-4
+    # By default a step is 2 ms (five per sample, the module docstring): five steps from z0
+    # reach the twin's sample at five substeps.
+    tw5 = twin.single(far, substeps=5, quantise=False)
+    tw5.reset(z0)
+    tw5.step([6.2])
+    five = fitting.simulate_steps(
+        nonlinear.step_function(a), z0 / scale, np.tile([[6.2], [a.P_supply / 1e5]], 5), np.ones(len(nonlinear.FREE)),
+    )
+    np.testing.assert_allclose(five[:, -1] * scale, tw5.state, rtol=1e-9, atol=1e-9)
     fitted_supply = nonlinear.step_function(a, substeps=1, fit_supply=True)
     r = np.asarray(fitted_supply(z0 / scale, z1 / scale, [6.2, 0.0], np.ones(6)), float).ravel()
     assert np.abs(r).max() < 1e-6
@@ -163,6 +172,11 @@ def test_defaults_are_the_documented_ones(far_log, thesis):
     assert fitted.extra["rounding_N"] == nonlinear.ROUNDING == 0.5
     assert len(fitted.extra["starts"]) == 1 and fitted.iterations == 1
     assert fitted.extra["budget_s"] == 120.0
+    # The same iterate as with the documented values given (the pressure weight 2 kPa).
+    given = nonlinear.fit_nonlinear(
+        far_log, thesis, max_iter=1, substeps=5, pressure_sigma=2000.0, budget=120.0, starts=1, rounding=0.5,
+    )
+    assert given.estimates == fitted.estimates and given.std == fitted.std
 
 
 def test_rounding_budget_substeps_and_starts_checked(far_log, thesis):
