@@ -99,6 +99,11 @@ def test_position_only_log_errors_grow(far, thesis, report):
     log = _log(far, pressures=False)
     fitted = nonlinear.fit_nonlinear(log, thesis, substeps=1, budget=60.0, max_iter=40)
     assert fitted.extra["pressures_used"] is False
+    # The objective is 1/2 chi^2 of the position residuals weighted by the encoder's
+    # quantisation noise q / sqrt(12): 1/2 n (std^2 + mean^2) / (q^2 / 12) over n = 200 samples.
+    r = fitted.residuals
+    chi2 = 200 * (r["std"] ** 2 + r["mean"] ** 2) / (twin.ENCODER_STEP**2 / 12.0)
+    assert fitted.extra["starts"][0]["objective"] == pytest.approx(0.5 * chi2, rel=1e-9)
     # From position alone the friction barely changes the motion (the module docstring): the
     # friction errors are larger than with the pressures logged (measured: 1.7 times).
     for name in ("F_static", "F_coulomb"):
@@ -248,3 +253,73 @@ def test_correlated_residuals_warned_with_the_fits_errors(far_log, thesis):
     (warning,) = [w for w in fitted.warnings if "residuals are correlated" in w]
     scaled = ", ".join(f"{n} {fitted.estimates[n]:.4g} +- {factor * fitted.std[n]:.2g}" for n in nonlinear.FREE)
     assert warning.endswith("scaled: " + scaled)
+
+
+def _scripted(monkeypatch, script, solution=None):
+    """Replace the solver: call k reports ``script[k]`` (status, objective 1/2 chi^2; inf: no
+    residuals) on one real IPOPT iteration, or on ``solution`` without solving (instant).
+    Returns the calls' (start theta, bounds, keyword arguments) and the solutions returned."""
+    calls, solutions = [], []
+    real = nonlinear.shooting_fit
+
+    def fake(*args, **kwargs):
+        status, objective = script[len(calls)]
+        calls.append((np.array(args[5]), args[6], kwargs))
+        sol = solution if solution is not None else real(*args, **{**kwargs, "max_iter": 1})
+        residual = np.array([]) if objective == np.inf else np.array([np.sqrt(2 * objective)])
+        solutions.append(dataclasses.replace(sol, status=status, residual=residual))
+        return solutions[-1]
+
+    monkeypatch.setattr(nonlinear, "shooting_fit", fake)
+    return calls, solutions
+
+
+def test_a_converged_start_is_kept_over_a_better_unconverged_one(far_log, far, monkeypatch):
+    calls, _ = _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 1.0), ("Solve_Succeeded", 5.0)])
+    fitted = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=3, max_iter=7, budget=60.0)
+    assert fitted.status == "Solve_Succeeded" and fitted.problems == []
+    assert [(t["start_factor"], t["status"], t["iterations"]) for t in fitted.extra["starts"]] == [
+        (1.0, "Maximum_Iterations_Exceeded", 1), (0.7, "Solve_Succeeded", 1)]
+    assert [t["objective"] for t in fitted.extra["starts"]] == pytest.approx([1.0, 5.0], rel=1e-12)
+    assert fitted.iterations == 2
+    assert [c[2]["max_iter"] for c in calls] == [7, 7]
+    assert 0 < calls[1][2]["budget"] < calls[0][2]["budget"] <= 60.0
+
+
+def test_among_unconverged_starts_the_first_best_objective_is_kept(far_log, thesis, monkeypatch):
+    # Three limit stops, objectives 3, 1, 1: the second is kept (the third only ties it).
+    # The prior's C_v (1.2e-5 m/V) and F_static (600 N) sit at or past their bounds
+    # (1e-5 m/V, 500 N), so the start vectors show the clipping: theta is scaled by the prior.
+    prior = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, Cv=1.2e-5, F_static=600.0))
+    script = [("Maximum_Iterations_Exceeded", 3.0), ("Maximum_CpuTime_Exceeded", 1.0), ("Maximum_WallTime_Exceeded", 1.0)]
+    calls, solutions = _scripted(monkeypatch, script)
+    fitted = nonlinear.fit_nonlinear(far_log, prior, substeps=1, starts=3, budget=60.0)
+    assert fitted.status == "Maximum_CpuTime_Exceeded" and not fitted.identified
+    assert fitted.estimates["Cv"] == pytest.approx(solutions[1].theta[0] * 1.2e-5, rel=1e-12)
+    lo_cv, hi_fs = nonlinear.BOUNDS["Cv"][0] / 1.2e-5, nonlinear.BOUNDS["F_static"][1] / 600.0
+    expected = [[1.0, hi_fs, 1.0, 1.0, 1.0], [lo_cv, 0.7 * hi_fs, 0.7, 1.0, 1.0], [1.4, hi_fs, 1.4, 1.0, 1.0]]
+    np.testing.assert_allclose([c[0] for c in calls], expected, rtol=1e-12)
+    a = prior.actuator
+    scale = np.array([1.2e-5, 600.0, a.F_coulomb, a.beta, a.mass])
+    lower, upper = calls[0][1]
+    np.testing.assert_allclose(lower, [nonlinear.BOUNDS[n][0] for n in nonlinear.FREE] / scale, rtol=1e-12)
+    np.testing.assert_allclose(upper, [nonlinear.BOUNDS[n][1] for n in nonlinear.FREE] / scale, rtol=1e-12)
+
+
+def test_a_start_out_of_budget_or_failed(far_log, far, monkeypatch):
+    # A failed solve without residuals (objective inf), then one out of budget (objective 2):
+    # the budget stops the multi-start, and the better of the two, the budget's, is reported.
+    _scripted(monkeypatch, [("Restoration_Failed", np.inf), (OVER_BUDGET, 2.0)])
+    fitted = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=3, budget=60.0)
+    assert [t["objective"] for t in fitted.extra["starts"]] == [np.inf, pytest.approx(2.0, rel=1e-12)]
+    assert fitted.status == OVER_BUDGET and not fitted.identified
+
+
+def test_the_next_start_runs_while_budget_is_left(far_log, far, monkeypatch):
+    # Solver calls that take no time: with nearly 0.9 s of budget left after a failed start,
+    # the next start runs (the multi-start stops only once the budget is spent).
+    _, solutions = _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 1.0)])
+    nonlinear.fit_nonlinear(far_log, far, substeps=1, budget=60.0)
+    _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 2.0), ("Maximum_Iterations_Exceeded", 1.0)], solutions[0])
+    fitted = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=2, budget=0.9)
+    assert len(fitted.extra["starts"]) == 2
