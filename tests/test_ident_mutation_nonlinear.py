@@ -69,6 +69,16 @@ def test_parameter_set_written(report, far, thesis):
     assert report.params.linear == thesis.linear
 
 
+def test_moving_mass_split_off_the_load(far_log, far):
+    # A prior that carries 10 kg of its moving mass as load: the fitted total is written as
+    # piston mass = total - 10 kg, the load kept.
+    a = far.actuator
+    prior = dataclasses.replace(far, actuator=dataclasses.replace(a, mass_piston=a.mass_piston - 10.0, mass_load=10.0))
+    fitted = nonlinear.fit_nonlinear(far_log, prior, substeps=1, budget=60.0)
+    act = fitted.params.actuator
+    assert act.mass_load == 10.0 and act.mass_piston == pytest.approx(fitted.estimates["mass"] - 10.0, rel=1e-12)
+
+
 def test_initial_pressures_within_their_errors(far_log, report):
     # The run's first sample holds 5 V from rest: the logged pressures (sigma 1 kPa) there.
     for name, column in (("pA0", far_log.p_A), ("pB0", far_log.p_B)):
@@ -177,6 +187,14 @@ def test_defaults_are_the_documented_ones(far_log, thesis):
     assert fitted.extra["rounding_N"] == nonlinear.ROUNDING == 0.5
     assert len(fitted.extra["starts"]) == 1 and fitted.iterations == 1
     assert fitted.extra["budget_s"] == 120.0
+    # This one iterate has F_coulomb above F_static: no valid parameter set, and a warning
+    # naming the estimates.
+    e = fitted.estimates
+    assert e["F_coulomb"] > e["F_static"] and fitted.params is None
+    assert (
+        f"the estimates (F_coulomb {e['F_coulomb']:.3g} N, F_static {e['F_static']:.3g} N, mass {e['mass']:.3g} kg) "
+        "do not form a valid parameter set: no parameter set returned"
+    ) in fitted.warnings
     # The same iterate as with the documented values given (the pressure weight 2 kPa).
     given = nonlinear.fit_nonlinear(
         far_log, thesis, max_iter=1, substeps=5, pressure_sigma=2000.0, budget=120.0, starts=1, rounding=0.5,
@@ -211,6 +229,11 @@ def test_fit_window_limits(far_log, thesis):
     # fit_seconds past the split: the window stops at the validation tail (200 of 300).
     capped = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, fit_seconds=10.0, max_iter=1)
     assert capped.extra["samples_fit"] == 200 and capped.extra["samples_validation"] == 100
+    # Validation needs two held-out samples (a fit figure of one sample is 0/0).
+    one = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, validation_fraction=1 / 300, max_iter=1)
+    assert one.extra["samples_validation"] == 1 and one.fit_percent_validation is None
+    two = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, validation_fraction=2 / 300, max_iter=1)
+    assert two.extra["samples_validation"] == 2 and np.isfinite(two.fit_percent_validation)
 
 
 def test_reading_held_at_the_priors_end_stop_is_not_a_stuck_encoder(far_log, thesis):
@@ -260,7 +283,7 @@ def _scripted(monkeypatch, script, solution=None):
     residuals) on one real IPOPT iteration, or on ``solution`` without solving (instant).
     Returns the calls' (start theta, bounds, keyword arguments) and the solutions returned."""
     calls, solutions = [], []
-    real = nonlinear.shooting_fit
+    real = fitting.shooting_fit
 
     def fake(*args, **kwargs):
         status, objective = script[len(calls)]
@@ -312,7 +335,11 @@ def test_a_start_out_of_budget_or_failed(far_log, far, monkeypatch):
     _scripted(monkeypatch, [("Restoration_Failed", np.inf), (OVER_BUDGET, 2.0)])
     fitted = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=3, budget=60.0)
     assert [t["objective"] for t in fitted.extra["starts"]] == [np.inf, pytest.approx(2.0, rel=1e-12)]
-    assert fitted.status == OVER_BUDGET and not fitted.identified
+    assert fitted.status == OVER_BUDGET and not fitted.identified and fitted.problems == []
+    # A failed solve reported: its status and iterations are the reason not to trust it.
+    _scripted(monkeypatch, [("Restoration_Failed", 1.0)])
+    failed = nonlinear.fit_nonlinear(far_log, far, substeps=1, budget=60.0)
+    assert failed.problems == ["the solver failed (Restoration_Failed) after 1 iterations"] and not failed.identified
 
 
 def test_the_next_start_runs_while_budget_is_left(far_log, far, monkeypatch):
