@@ -228,7 +228,12 @@ STALLED = "Stalled_Objective_Converged"
 OVER_BUDGET = "Time_Budget_Exceeded"
 """Status of a fit stopped by its time budget (:class:`_Stall`)."""
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", STALLED)
-"""Solver statuses of a converged fit."""
+"""Solver statuses of a converged fit. IPOPT's ``Solved_To_Acceptable_Level`` is one: it is a
+convergence test at a looser tolerance, not a limit (15 consecutive iterates, IPOPT's
+``acceptable_iter``, with the scaled KKT error, constraint violation included, under its
+``acceptable_tol`` of 1e-6, or such an iterate where the line search cannot go on). A run that
+reaches ``max_iter`` stops as ``Maximum_Iterations_Exceeded`` (:data:`LIMIT_STATUSES`, not
+identified) even if its last iterate is acceptable; IPOPT checks the acceptable count first."""
 
 
 def solver_problems(status: str, iterations: int) -> list[str]:
