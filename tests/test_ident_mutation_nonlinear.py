@@ -54,6 +54,17 @@ def test_recovers_the_twin_within_its_errors(report, far):
     assert len(report.extra["starts"]) == 1 and report.extra["starts"][0]["start_factor"] == 1.0
     assert report.extra["budget_s"] == 60.0 and 0 < report.solve_time < 60.0
     assert report.iterations == report.extra["starts"][0]["iterations"] > 0
+    assert report.method == "nonlinear"
+
+
+def test_fit_figure_from_the_residuals(report, far_log):
+    # fit_percent = 100 (1 - ||y - x_fit|| / ||y - mean y||) over the 200 fitted samples, with
+    # ||y - x_fit||^2 = n (std^2 + mean^2) of the reported position residuals.
+    y = far_log.x[:200, 0]
+    r = report.residuals
+    miss = np.sqrt(200 * (r["std"] ** 2 + r["mean"] ** 2))
+    assert report.fit_percent == pytest.approx(100 * (1 - miss / np.linalg.norm(y - y.mean())), rel=1e-9)
+    assert 99.0 < report.fit_percent < 100.0
 
 
 def test_parameter_set_written(report, far, thesis):
@@ -77,6 +88,35 @@ def test_moving_mass_split_off_the_load(far_log, far):
     fitted = nonlinear.fit_nonlinear(far_log, prior, substeps=1, budget=60.0)
     act = fitted.params.actuator
     assert act.mass_load == 10.0 and act.mass_piston == pytest.approx(fitted.estimates["mass"] - 10.0, rel=1e-12)
+
+
+def test_a_zero_prior_value_moves_from_its_floor_scale(far_log, far):
+    # A prior without viscous friction (beta = 0): beta is scaled by its floor (10 N s/m), the
+    # model moves with it, and the fit recovers the twin's 525 N s/m within its errors.
+    prior = dataclasses.replace(far, actuator=dataclasses.replace(far.actuator, beta=0.0))
+    fitted = nonlinear.fit_nonlinear(far_log, prior, substeps=1, budget=60.0)
+    assert fitted.identified
+    assert abs(fitted.estimates["beta"] - far.actuator.beta) < 4 * fitted.std["beta"] < 0.5 * far.actuator.beta
+
+
+def test_one_pressure_column_is_not_used(far_log, thesis):
+    # Only p_A logged: the force balance needs both chambers, so the fit is position-only.
+    fitted = nonlinear.fit_nonlinear(dataclasses.replace(far_log, p_B=None), thesis, substeps=1, max_iter=1)
+    assert fitted.extra["pressures_used"] is False
+
+
+def test_initial_pressures_of_a_log_that_starts_moving(far_log, far):
+    # The log cut where p_A changes fastest in its first second: the initial pressures are the
+    # first sample's (within their errors and the sensors' 1 kPa), not the next one's.
+    k = 10 + int(np.argmax(np.abs(np.diff(far_log.p_A[10:100, 0]))))
+    cut = dataclasses.replace(
+        far_log, t=far_log.t[k:] - far_log.t[k], u_valve=far_log.u_valve[k:], x=far_log.x[k:],
+        p_A=far_log.p_A[k:], p_B=far_log.p_B[k:], p_supply=far_log.p_supply[k:],
+    )
+    fitted = nonlinear.fit_nonlinear(cut, far, substeps=1, budget=60.0)
+    tol = 4 * np.hypot(fitted.std["pA0"], 1000.0)
+    assert abs(fitted.estimates["pA0"] - cut.p_A[0, 0]) < tol < abs(cut.p_A[1, 0] - cut.p_A[0, 0])
+    assert abs(fitted.estimates["pB0"] - cut.p_B[0, 0]) < 4 * np.hypot(fitted.std["pB0"], 1000.0)
 
 
 def test_initial_pressures_within_their_errors(far_log, report):
@@ -174,6 +214,10 @@ def test_step_function_is_the_twins_sample(far):
         nonlinear.step_function(a), z0 / scale, np.tile([[6.2], [a.P_supply / 1e5]], 5), np.ones(len(nonlinear.FREE)),
     )
     np.testing.assert_allclose(five[:, -1] * scale, tw5.state, rtol=1e-9, atol=1e-9)
+    # theta is in units of the scale given: scale 2x the values, theta 1/2.
+    halves = nonlinear.step_function(a, substeps=1, scale=[2 * getattr(a, n) for n in nonlinear.FREE])
+    r = np.asarray(halves(z0 / scale, z1 / scale, [6.2, a.P_supply / 1e5], np.full(len(nonlinear.FREE), 0.5)), float)
+    assert np.abs(r).max() < 1e-6
     fitted_supply = nonlinear.step_function(a, substeps=1, fit_supply=True)
     r = np.asarray(fitted_supply(z0 / scale, z1 / scale, [6.2, 0.0], np.ones(6)), float).ravel()
     assert np.abs(r).max() < 1e-6
@@ -311,19 +355,19 @@ def test_a_converged_start_is_kept_over_a_better_unconverged_one(far_log, far, m
 
 def test_among_unconverged_starts_the_first_best_objective_is_kept(far_log, thesis, monkeypatch):
     # Three limit stops, objectives 3, 1, 1: the second is kept (the third only ties it).
-    # The prior's C_v (1.2e-5 m/V) and F_static (600 N) sit at or past their bounds
-    # (1e-5 m/V, 500 N), so the start vectors show the clipping: theta is scaled by the prior.
-    prior = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, Cv=1.2e-5, F_static=600.0))
+    # The prior's C_v (0.9e-5 m/V) and F_static (600 N) sit past their bounds (1e-5 m/V,
+    # 500 N), so the start vectors show the clipping: theta is scaled by the prior.
+    prior = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, Cv=0.9e-5, F_static=600.0))
     script = [("Maximum_Iterations_Exceeded", 3.0), ("Maximum_CpuTime_Exceeded", 1.0), ("Maximum_WallTime_Exceeded", 1.0)]
     calls, solutions = _scripted(monkeypatch, script)
     fitted = nonlinear.fit_nonlinear(far_log, prior, substeps=1, starts=3, budget=60.0)
     assert fitted.status == "Maximum_CpuTime_Exceeded" and not fitted.identified
-    assert fitted.estimates["Cv"] == pytest.approx(solutions[1].theta[0] * 1.2e-5, rel=1e-12)
-    lo_cv, hi_fs = nonlinear.BOUNDS["Cv"][0] / 1.2e-5, nonlinear.BOUNDS["F_static"][1] / 600.0
-    expected = [[1.0, hi_fs, 1.0, 1.0, 1.0], [lo_cv, 0.7 * hi_fs, 0.7, 1.0, 1.0], [1.4, hi_fs, 1.4, 1.0, 1.0]]
+    assert fitted.estimates["Cv"] == pytest.approx(solutions[1].theta[0] * 0.9e-5, rel=1e-12)
+    lo_cv, hi_fs = nonlinear.BOUNDS["Cv"][0] / 0.9e-5, nonlinear.BOUNDS["F_static"][1] / 600.0
+    expected = [[lo_cv, hi_fs, 1.0, 1.0, 1.0], [lo_cv, 0.7 * hi_fs, 0.7, 1.0, 1.0], [1.4 * lo_cv, hi_fs, 1.4, 1.0, 1.0]]
     np.testing.assert_allclose([c[0] for c in calls], expected, rtol=1e-12)
     a = prior.actuator
-    scale = np.array([1.2e-5, 600.0, a.F_coulomb, a.beta, a.mass])
+    scale = np.array([0.9e-5, 600.0, a.F_coulomb, a.beta, a.mass])
     lower, upper = calls[0][1]
     np.testing.assert_allclose(lower, [nonlinear.BOUNDS[n][0] for n in nonlinear.FREE] / scale, rtol=1e-12)
     np.testing.assert_allclose(upper, [nonlinear.BOUNDS[n][1] for n in nonlinear.FREE] / scale, rtol=1e-12)
