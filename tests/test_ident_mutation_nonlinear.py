@@ -394,3 +394,7 @@ def test_the_next_start_runs_while_budget_is_left(far_log, far, monkeypatch):
     _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 2.0), ("Maximum_Iterations_Exceeded", 1.0)], solutions[0])
     fitted = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=2, budget=0.9)
     assert len(fitted.extra["starts"]) == 2
+    # 1 us of budget: spent by the first start, so the second does not run; the first is reported.
+    _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 2.0)], solutions[0])
+    spent = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=2, budget=1e-6)
+    assert len(spent.extra["starts"]) == 1 and spent.status == "Maximum_Iterations_Exceeded"
