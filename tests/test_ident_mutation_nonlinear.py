@@ -214,6 +214,13 @@ def test_step_function_is_the_twins_sample(far):
         nonlinear.step_function(a), z0 / scale, np.tile([[6.2], [a.P_supply / 1e5]], 5), np.ones(len(nonlinear.FREE)),
     )
     np.testing.assert_allclose(five[:, -1] * scale, tw5.state, rtol=1e-9, atol=1e-9)
+    # The friction law given is the one stepped: zero on the smooth-friction twin's sample.
+    smooth = twin.single(far, substeps=1, quantise=False, friction="smooth", compiled=False)
+    smooth.reset(z0)
+    smooth.step([6.2])
+    step_smooth = nonlinear.step_function(a, substeps=1, friction="smooth")
+    r = np.asarray(step_smooth(z0 / scale, smooth.state / scale, [6.2, a.P_supply / 1e5], np.ones(len(nonlinear.FREE))), float)
+    assert np.abs(r).max() < 1e-6 < np.abs(np.asarray(step(z0 / scale, smooth.state / scale, [6.2, a.P_supply / 1e5], np.ones(5)))).max()
     # theta is in units of the scale given: scale 2x the values, theta 1/2.
     halves = nonlinear.step_function(a, substeps=1, scale=[2 * getattr(a, n) for n in nonlinear.FREE])
     r = np.asarray(halves(z0 / scale, z1 / scale, [6.2, a.P_supply / 1e5], np.full(len(nonlinear.FREE), 0.5)), float)

@@ -48,6 +48,9 @@ def test_warning_gives_the_rms_the_encoder_noise_and_every_scaled_error():
     assert f"RMS {1e3 * np.std(r):.3g} mm against the encoder's 0.106 mm" in warning
     assert f"lag-1 autocorrelation {stats['lag1']:.3f}" in warning
     assert warning.endswith(f"scaled: Cv 0.001234 +- {factor * 2e-6:.2g}, P_supply 9.35e+05 +- {factor * 4.6e3:.2g}")
+    # The RMS to its printed three figures: 0.12345 mm prints as 0.123 (0.1 % more would be 0.124).
+    (warning,) = correlation_warnings(residual_stats(r * 1.2345e-4 / np.std(r)), {"Cv": (1e-3, 1e-5)})
+    assert "RMS 0.123 mm against" in warning
 
 
 def test_constant_residuals_give_no_warning():
