@@ -212,7 +212,7 @@ class Twin:
             values.update(zip(fields_s, symbols))
             supply = SimpleNamespace(**values)
             thetas += symbols
-        return spaces, supply, ca.vertcat(*thetas) if thetas else ca.SX(0, 1)
+        return spaces, supply, ca.vertcat(*thetas)  # one (possibly empty) column per actuator
 
     def _sample_function(self, substeps: int) -> ca.Function:
         """The sample Function, shared by every twin of the same structure and baked-in values."""
