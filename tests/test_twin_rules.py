@@ -332,3 +332,46 @@ def test_commands_in_range_pass_and_the_first_bad_one_is_named(thesis):
     with pytest.raises(ValueError, match=r"u_valve\[4, 0\] = -0.1 V"):
         tw.simulate(np.array([0.0, 10.0, 0.5, 9.99, -0.1]))
     assert tw.initial_state()[0] == 0.6  # the documented default x0
+
+
+@pytest.mark.parametrize("substeps", [None, 2])
+def test_identification_step_is_implicit_euler_in_the_newton_scale(thesis, substeps):
+    # actuator_step's docstring: r = (z_new - z_old - h f(z_new)) / scale, h = 10 ms / substeps
+    # (default 5, the twin's), scale (1 m, 1 m/s, 1 bar, 1 bar). By hand: f's position entry is
+    # x' = xdot, so dr_x/dxdot_new = -h; f depends on z_old only through the stick-slip
+    # start velocity, so the pressure entries' dr/dp_old are -1/1e5 Pa and dr_x/dx_old = -1.
+    options = {} if substeps is None else {"substeps": substeps}
+    h = 0.01 / (substeps or 5)
+    step = twin.actuator_step(thesis.actuator, **options)
+    zn, zo = ca.SX.sym("zn", 4), ca.SX.sym("zo", 6)
+    r = step(zn, zo)
+    jac = ca.Function("j", [zn, zo], [ca.jacobian(r, zn), ca.jacobian(r, zo)])
+    z = np.array([0.5, 0.1, 3.0e5, 2.5e5])
+    dr_dzn, dr_dzo = (np.asarray(m) for m in jac(z, np.concatenate([z, [6.0, thesis.actuator.P_supply]])))
+    assert dr_dzn[0, 1] == pytest.approx(-h, rel=1e-12)
+    assert dr_dzo[0, 0] == pytest.approx(-1.0, rel=1e-12)
+    np.testing.assert_allclose(np.diag(dr_dzo)[2:], -1e-5, rtol=1e-12)
+
+
+def test_implicit_euler_sample_is_backward_euler_by_hand():
+    # implicit_euler_sample on a linear law, dz/dt = -lam z + theta u + k z_start (z_start: the
+    # state the step starts from, as the stick-slip friction uses it): each of the n steps of
+    # h = 10 ms / n solves z' = z + h (-lam z' + theta u + k z), so by hand
+    # z' = (z (1 + h k) + h theta u) / (1 + h lam), n times per sample. Newton solves a linear
+    # step exactly, so the reported residual is round-off. Two states with their own rates.
+    lam, k = np.array([30.0, 5.0]), np.array([2.0, -1.0])
+    theta = ca.SX.sym("theta")
+
+    def rhs(z, u, z_start, h):
+        return -ca.DM(lam) * z + theta * u[0] + ca.DM(k) * z_start
+
+    n, z0, u, th = 3, np.array([0.4, -1.5]), 2.0, 0.7
+    sample = twin.implicit_euler_sample(rhs, theta, 2, 1, n, [1.0, 1.0])
+    assert sample.name() == "sample"
+    assert sample.name_in() == ["z", "u", "theta"] and sample.name_out() == ["z_next", "residual"]
+    z_next, residual = (np.asarray(v).ravel() for v in sample(z0, u, th))
+    h, expected = 0.01 / n, z0.copy()
+    for _ in range(n):
+        expected = (expected * (1 + h * k) + h * th * u) / (1 + h * lam)
+    np.testing.assert_allclose(z_next, expected, rtol=1e-13)
+    assert residual[0] < 1e-13
