@@ -54,3 +54,19 @@ def sine_and_steps():
         return r
 
     return reference
+
+
+@pytest.fixture(autouse=True)
+def _build_twin_samples_afresh_in_mutmut_stats(monkeypatch):
+    """In mutmut's stats run (``MUTANT_UNDER_TEST=stats``) every test starts with an empty
+    twin sample memo (``twin._SAMPLES``).
+
+    The stats run records which tests call each mutated function, and a mutant is then run
+    only against those tests. With the memo a sample is built (``Twin._symbols``,
+    ``_build_sample``, ``implicit_euler_sample`` and the model expressions under them) only by
+    the first test of its structure, so every later test of that structure, however closely
+    it checks the model, would never be run against the model's mutants. Elsewhere the memo
+    stays (it is what makes the suite fast).
+    """
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        monkeypatch.setattr(twin, "_SAMPLES", {})
