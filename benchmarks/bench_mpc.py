@@ -137,7 +137,11 @@ def compare_do_mpc(rec: Recorder) -> dict:
     mpc = LinearMPC(rec.mpc.model, rec.mpc.settings, rec.mpc.control, rec.mpc.stroke)
     ctrl, set_preview = do_mpc_controller(mpc)
     first = rec.qps[0]
-    ctrl.x0 = first.z
+    gains = np.array([q.z[4] for q in rec.qps])
+    if not np.all(gains == 1.0):
+        raise ValueError(f"compare_do_mpc: the recorded QPs have velocity gains {gains.min():g}..{gains.max():g}; "
+                         "do-mpc's problem is the g = 1 one (record with sigma_g=0)")
+    ctrl.x0 = first.z[:4]
     ctrl.u0 = first.u_prev
     ctrl.set_initial_guess()
     times, diffs, binding = [], [], 0
@@ -147,7 +151,7 @@ def compare_do_mpc(rec: Recorder) -> dict:
             set_preview(q.z, q.r)
             ctrl.u0 = np.array([[q.u_prev]])
             start = time.perf_counter()
-            u0 = float(ctrl.make_step(q.z.reshape(-1, 1))[0, 0])
+            u0 = float(ctrl.make_step(q.z[:4].reshape(-1, 1))[0, 0])
             times.append(time.perf_counter() - start)
             if not ok or U[-1] > 1e-12:
                 binding += 1
@@ -275,7 +279,9 @@ def main() -> None:
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
 
-    rec = record_run("sine-1.2", args.duration)
+    # the velocity gain held at 1 (sigma_g = 0): do-mpc is given the QP at g = 1, the same QP
+    # (g is one of its parameters) and the same EKF dimensions as the default controller's
+    rec = record_run("sine-1.2", args.duration, sigma_g=0.0)
     N = rec.mpc.settings.horizon
     ours = _stats(rec.step_times)
     print(f"(a) sine-1.2, {len(rec.qps)} samples, horizon {N}:")
