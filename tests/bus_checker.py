@@ -14,6 +14,8 @@ DBC file (not through :mod:`msplab.hardware.protocol`), and states the rules of 
   ``ValveCommand`` in valve mode, a ``ReferenceCommand`` in reference mode (a buffered one
   counts in the sample it is due), and the jog ``NodeCommand``; none counts while the node
   is disarmed or emergency-stopped, and a valve or reference command none in lock-down.
+  A ``ControlUpdate`` or ``NodeCommand`` with a signal beyond its DBC range (a mode or
+  command code the protocol does not define) is rejected whole: it changes nothing.
 - **Command limits**: in valve mode an open valve is the newest command's voltage (to a
   DAC step, 10/65536 V); a jog opens at most :data:`JOG_LIMIT` beyond the node's own
   offset (from its last ``ControlUpdate`` frame); every voltage lies in [0, 10] V.
@@ -249,6 +251,8 @@ def check_node_side(records: list[Record], geometry=None) -> Report:
         elif rec.name == "Position":
             _check_position(report, node_of(rec.node), rec.node, s, locked_before=locked)
             strokes[rec.node], bits[rec.node] = s["position"], bool(s["lockdown"])
+        elif rec.name in ("ControlUpdate", "NodeCommand") and not _in_range(rec):
+            continue  # no command the node knows (a mode or command code beyond the DBC's): rejected whole
         elif rec.name == "ControlUpdate":
             node = node_of(rec.node)
             if int(s["mode"]) != node.mode:
@@ -290,6 +294,12 @@ def check_node_side(records: list[Record], geometry=None) -> Report:
                     node.command = (sample, None)
                     report.last_command[rec.node] = sample
     return report
+
+
+def _in_range(rec: Record) -> bool:
+    """Every signal of the PC's frame ``rec`` within its range in the DBC."""
+    message = _DB.get_message_by_name(f"{rec.name}{rec.node}")
+    return all(sig.minimum <= rec.signals[sig.name] <= sig.maximum for sig in message.signals if sig.name in rec.signals)
 
 
 def _check_position(report: Report, node: _Node, n: int, s: dict, locked_before: bool) -> None:

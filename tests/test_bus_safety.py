@@ -9,10 +9,11 @@ lock-down, with the PC's own CAN log judged for the loop's rules.
 
 import math
 
+import can
 import numpy as np
 import pytest
 
-from bus_checker import CLOSED, Record, Sniffer, check_node_side, check_pc_side, read_log
+from bus_checker import CLOSED, Record, Sniffer, check_node_side, check_pc_side, database, read_log
 from msplab.hardware.can_platform import BusConfig, CanPlatform
 from msplab.hardware.interface import Command
 from msplab.hardware.firmware import TwinRig
@@ -191,3 +192,50 @@ def test_pc_side_checker_wants_stale_cylinders_closed(age):
                Record("NodeCommand", 1, {"command": 2, "argument": 0, "seq": 0}, False)]
     found = check_pc_side(records)
     assert found == ([] if age <= 2 else [f"PC sample {age}: cylinder 1 commanded 6.0000 V with its position {age} samples old"])
+
+
+def test_node_rejects_frames_it_cannot_apply_and_goes_on():
+    """Frames no node can apply, put on the bus by hand between the PC's commands: a
+    ControlUpdate1 of mode 3 and other offsets, one with phi = 0 (the SLMC wants phi > 0), and a
+    NodeCommand1 of command 9 (the 2-bit mode and 8-bit command fields reach beyond the DBC's
+    [0, 1] and [0, 6]). The node must neither die nor change: it broadcasts every sample, in
+    valve mode, and its valve follows the PC's next commands, judged from the bus."""
+    sniffer = Sniffer("bus-safety-reject")
+    rig = TwinRig("thesis")
+    config = BusConfig("virtual", "bus-safety-reject")
+    injector = config.open()
+    db = database()
+
+    def raw(name, signals):
+        message = db.get_message_by_name(name)
+        return can.Message(arbitration_id=message.frame_id, data=message.encode(signals, strict=False), is_extended_id=False)
+
+    control = {"phi": 320.0, "c1": 511.0, "c2": 17.5, "V_hi": 0.2, "V_low": 0.2}
+    with TwinNode(config, rig):
+        with CanPlatform(config, "thesis", lockstep=True) as interface:
+            interface.activate()
+            interface.read()
+            interface.write(Command(valve=[6.5, 5.0, 5.0]))
+            interface.read()
+            injector.send(raw("ControlUpdate1", {**control, "mode": 3}))
+            injector.send(raw("ControlUpdate1", {**control, "phi": 0.0, "mode": 0}))
+            injector.send(raw("NodeCommand1", {"command": 9, "argument": 0, "seq": 200}))
+            for _ in range(3):
+                interface.write(Command(valve=[6.5, 5.0, 5.0]))
+                interface.read()
+            interface.read()
+            interface.read()  # the last command's hold, then closed
+            interface.deactivate()
+    injector.shutdown()
+    records = sniffer.records()
+    sniffer.close()
+    report = check_node_side(records)
+    assert report.violations == []
+    positions = [r.signals for r in records if r.name == "Position" and r.node == 1]
+    ticks = [int(s["tick"]) for s in positions]
+    assert ticks[:7] == list(range(7))  # one every sample
+    assert {int(s["mode"]) for s in positions} == {0}
+    # commands in samples 0 to 3 (after the reads of ticks 0 to 3), each held 20 ms: open over 0 to 4
+    assert [k for k in range(6) if report.reported[1][k] != CLOSED] == [0, 1, 2, 3, 4]
+    assert report.open_samples == 5
+    assert rig.nodes[0].counters["rejected"] == 3 and rig.nodes[0].V_hi == rig.params.cylinders[0].V_hi

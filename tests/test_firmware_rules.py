@@ -525,3 +525,61 @@ def test_estop_after_the_sample_was_integrated_closes_it_from_its_start(silent, 
     np.testing.assert_allclose(rig.plant.state, closed.state, rtol=0, atol=1e-9)
     assert rig.history.valve[-1].tolist() == [5.0, 5.0, 5.0] and len(rig.history.valve) == samples
     assert np.abs(opened[1:12:4][: len(rig.present)]).max() > 1e-4  # the open sample had moved the pistons
+
+
+# --- frames the node cannot apply -----------------------------------------------------------
+
+
+def test_a_frame_the_node_cannot_apply_is_rejected_whole_and_the_node_goes_on(caplog):
+    """A ``ControlUpdate`` the SLMC refuses (phi = 0: SLMCSettings wants phi > 0, and the bus's
+    phi field reaches 0), one of mode 3 (the 2-bit field's values beyond Mode) and a
+    ``NodeCommand`` of command 9 (beyond SET_BUFFER = 6) change nothing: the held valve command,
+    the offsets, the controller's settings and the mode stay; each is counted and logged."""
+    n = armed()
+    good = {"phi": 300.0, "c1": 500.0, "c2": 18.0, "V_hi": 0.6, "V_low": 0.7, "mode": int(Mode.VALVE)}
+    n.handle(Frame("ControlUpdate", 2, good), 0)
+    n.handle(valve(6.3, 0), 0)
+    before = n.controller.settings
+    with caplog.at_level("WARNING", logger="msplab.hardware.firmware"):
+        n.handle(Frame("ControlUpdate", 2, {**good, "phi": 0.0, "V_hi": 0.2}), 0)
+        n.handle(Frame("ControlUpdate", 2, {**good, "V_hi": 0.2, "mode": 3}), 0)
+        n.handle(cmd(9, 1), 0)
+    assert n.counters["rejected"] == 3
+    assert n.controller.settings == before and (n.V_hi, n.V_low) == (0.6, 0.7) and n.mode == Mode.VALVE
+    assert n.decide(0) == dac_voltage(6.3) and n.armed  # the held command still acts
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == 3 and all(m.startswith("node 2: ") for m in messages)
+    assert "phi" in messages[0] and "mode 3: allowed [0, 1]" in messages[1]
+    assert "command 9: allowed [0, 1, 2, 3, 4, 5, 6]" in messages[2]
+    # the rejected command took no sequence number: the next command with seq 1 is applied
+    n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 1)
+    assert n.decide(1) == dac_voltage(5.0 + 0.6 + 0.05)  # jog past the kept V_hi = 0.6 V
+
+
+def test_controller_refusing_the_offsets_leaves_the_node_as_it_was():
+    """The onboard MPC's configure refuses offsets other than its compiled ones (ControllerError,
+    msplab.codegen.onboard_mpc): a node in reference mode keeps its offsets, mode and buffer."""
+
+    class CompiledOffsets:
+        preview = 1
+
+        def reset(self):
+            pass
+
+        def configure(self, **changes):
+            if (changes["V_hi"], changes["V_low"]) != (V_HI, V_LOW):
+                raise ControllerError("offsets are compiled in")
+
+        def step(self, t, y, r):
+            return 7.0
+
+    n = NodeFirmware(2, CompiledOffsets(), V_HI, V_LOW)
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    update = {"phi": 320.0, "c1": 511.0, "c2": 17.5, "V_hi": V_HI, "V_low": V_LOW, "mode": int(Mode.REFERENCE)}
+    n.handle(Frame("ControlUpdate", 2, update), 0)
+    n.handle(cmd(NodeCommand.SET_BUFFER, 1, 5), 0)
+    n.report(0, 1600, 0)
+    n.handle(reference(0.6, 3, 0), 0)
+    n.handle(Frame("ControlUpdate", 2, {**update, "V_hi": 0.7, "mode": int(Mode.VALVE)}), 1)
+    assert n.counters["rejected"] == 1 and (n.V_hi, n.V_low) == (V_HI, V_LOW) and n.mode == Mode.REFERENCE
+    assert n.decide(3) == dac_voltage(7.0)  # the buffered reference survived the rejected update

@@ -49,12 +49,17 @@ Rules
   (:class:`msplab.codegen.GeneratedSLMC`, ``TwinRig(..., onboard=DIR)``), as the thesis's
   nodes ran it; control-variable updates reconfigure it. Or the MPC + EKF from generated C
   (:class:`msplab.codegen.onboard_mpc.OnboardMPC`), whose preview is the buffered stream.
+- A frame the node cannot apply (a ``NodeCommand`` of no known command; a
+  ``ControlUpdate`` of no known mode, or whose control variables the onboard controller
+  refuses, e.g. offsets other than a compiled MPC's) is dropped whole, counted and logged:
+  the node keeps its settings, mode and held commands, and goes on.
 - An encoder reading that jumps more than :data:`MAX_SPEED` times T is not fed to the
   onboard controller (:class:`GlitchGuard`).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -97,6 +102,12 @@ BUFFER_LIMIT = 255
 """Most samples a buffered reference may lie ahead of the node, samples."""
 INDEX_POSITION = 0.6
 """Where the encoder's index mark lies, m from the retracted end (the twin's choice)."""
+_COMMANDS = frozenset(int(c) for c in NodeCommand)
+"""``NodeCommand.command`` values a node acts on."""
+_MODES = frozenset(int(m) for m in Mode)
+"""``ControlUpdate.mode`` values a node acts on."""
+
+log = logging.getLogger(__name__)
 
 
 class GlitchGuard:
@@ -192,7 +203,8 @@ class NodeFirmware:
     counters : collections.Counter
         ``duplicates``, ``out_of_order``, ``late`` (buffered reference for a past sample),
         ``timing_violations``, ``watchdog_trips``, ``glitches``, ``controller_errors``,
-        ``ignored`` (PC updates dropped in lock-down, estop or disarmed).
+        ``ignored`` (PC updates dropped in lock-down, estop or disarmed), ``rejected`` (frames
+        the node cannot apply, module docstring).
     """
 
     def __init__(self, node: int, controller: SLMC | GeneratedSLMC | OnboardMPC, V_hi: float, V_low: float) -> None:
@@ -245,11 +257,21 @@ class NodeFirmware:
             self.estop = True
             self._clear_commands()
         elif frame.name == "NodeCommand":
+            if s["command"] not in _COMMANDS:
+                self._reject(frame, f"command {s['command']!r}: allowed {sorted(_COMMANDS)}")
+                return
             if not self._accept_seq("NodeCommand", s["seq"]):
                 return
             self._command(NodeCommand(s["command"]), s["argument"], tick)
         elif frame.name == "ControlUpdate":
-            self.controller.configure(phi=s["phi"], c1=s["c1"], c2=s["c2"], V_hi=s["V_hi"], V_low=s["V_low"])
+            if s["mode"] not in _MODES:
+                self._reject(frame, f"mode {s['mode']!r}: allowed {sorted(_MODES)}")
+                return
+            try:
+                self.controller.configure(phi=s["phi"], c1=s["c1"], c2=s["c2"], V_hi=s["V_hi"], V_low=s["V_low"])
+            except ControllerError as err:
+                self._reject(frame, str(err))
+                return
             self.V_hi, self.V_low = s["V_hi"], s["V_low"]
             mode = Mode(s["mode"])
             if mode != self.mode:
@@ -274,6 +296,11 @@ class NodeFirmware:
             else:
                 self._reference = _Held(s["reference"], tick)
                 self.last_command_tick = tick
+
+    def _reject(self, frame: Frame, why: str) -> None:
+        """Drop a PC frame the node cannot apply: counted (``rejected``) and logged; nothing changes."""
+        self.counters["rejected"] += 1
+        log.warning("node %d: %s %s rejected, settings and commands unchanged: %s", self.node, frame.name, frame.signals, why)
 
     def _command(self, command: NodeCommand, argument: int, tick: int) -> None:
         if command == NodeCommand.ARM:
