@@ -548,8 +548,10 @@ def test_a_frame_the_node_cannot_apply_is_rejected_whole_and_the_node_goes_on(ca
     assert n.controller.settings == before and (n.V_hi, n.V_low) == (0.6, 0.7) and n.mode == Mode.VALVE
     assert n.decide(0) == dac_voltage(6.3) and n.armed  # the held command still acts
     messages = [r.getMessage() for r in caplog.records]
-    assert len(messages) == 3 and all(m.startswith("node 2: ") for m in messages)
-    assert "phi" in messages[0] and "mode 3: allowed [0, 1]" in messages[1]
+    assert len(messages) == 3
+    assert [m.split(" {")[0] for m in messages] == ["node 2: ControlUpdate"] * 2 + ["node 2: NodeCommand"]
+    assert "'phi': 0.0" in messages[0] and "SLMCSettings.phi = 0.0" in messages[0]
+    assert "mode 3: allowed [0, 1]" in messages[1]
     assert "command 9: allowed [0, 1, 2, 3, 4, 5, 6]" in messages[2]
     # the rejected command took no sequence number: the next command with seq 1 is applied
     n.handle(cmd(NodeCommand.JOG_EXTEND, 1), 1)
@@ -583,3 +585,27 @@ def test_controller_refusing_the_offsets_leaves_the_node_as_it_was():
     n.handle(Frame("ControlUpdate", 2, {**update, "V_hi": 0.7, "mode": int(Mode.VALVE)}), 1)
     assert n.counters["rejected"] == 1 and (n.V_hi, n.V_low) == (V_HI, V_LOW) and n.mode == Mode.REFERENCE
     assert n.decide(3) == dac_voltage(7.0)  # the buffered reference survived the rejected update
+
+
+def test_onboard_preview_is_the_buffered_stream_a_missing_sample_holding_the_one_before():
+    """An onboard MPC's preview (``preview`` samples): this sample's reference, then the buffered
+    ones of the samples after it; a sample the buffer lacks holds the one before it (firmware
+    ``_preview``), and the preview leaves the buffer as it was."""
+
+    class Previewing(Recording):
+        preview = 4
+
+    n = NodeFirmware(2, Previewing(), V_HI, V_LOW)
+    n.handle(cmd(NodeCommand.ARM, 0), 0)
+    n.handle(Frame("ControlUpdate", 2, {"phi": 320.0, "c1": 511.0, "c2": 17.5, "V_hi": V_HI, "V_low": V_LOW, "mode": 1}), 0)
+    n.handle(cmd(NodeCommand.SET_BUFFER, 1, 30), 0)
+    n.report(0, 1600, 0)
+    for seq, (due, x) in enumerate(((20, 0.61), (21, 0.62), (23, 0.64), (24, 0.65))):  # nothing for 22
+        n.handle(reference(x, due, seq), 0)
+    for k in (20, 21, 22):
+        assert n.decide(k) == dac_voltage(6.0)
+    assert [r for _, _, r in n.controller.calls] == [
+        [0.61, 0.62, 0.62, 0.64],  # 22 holds 21's
+        [0.62, 0.62, 0.64, 0.65],
+        [0.62, 0.64, 0.65, 0.65],  # 22 lacks its own: 21's is held (fresh), 25 holds 24's
+    ]

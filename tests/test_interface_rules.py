@@ -345,3 +345,137 @@ def test_real_time_clock_resyncs_when_the_nodes_are_exactly_on_time(monkeypatch)
 def test_twin_platform_passes_mode_and_buffer():
     p = TwinPlatform("thesis", mode="reference", buffer=0.5)
     assert p.mode == Mode.REFERENCE and p.buffer_samples == 50
+
+
+# --- the operator's commands (console) and the stream's backlog ----------------------------
+
+
+def test_send_control_sends_one_node_its_changes_and_the_rest_as_last_sent():
+    t = Recorder()
+    p = FramePlatform(t, "thesis", cylinders=(1, 2), mode="reference")
+    with pytest.raises(CommandError, match=r"send_control: cylinder 1 is not an armed cylinder of \[1, 2\]"):
+        p.send_control(1, phi=300.0)  # before activate: no control variables sent yet
+    p.activate()
+    s = SLMC.from_params("thesis", cylinder=1).settings  # Table 7.1, cylinder 2
+    t.sent.clear()
+    p.send_control(2, phi=300, c2=18)
+    p.send_control(2, V_hi=0.7)  # phi and c2 as last sent
+    table = {"phi": s.phi, "c1": s.c1, "c2": s.c2, "V_hi": s.V_hi, "V_low": s.V_low}
+    assert t.sent == [
+        Frame("ControlUpdate", 2, {**table, "phi": 300.0, "c2": 18.0, "mode": 1}),
+        Frame("ControlUpdate", 2, {**table, "phi": 300.0, "c2": 18.0, "V_hi": 0.7, "mode": 1}),
+    ]
+    assert all(type(v) is float for v in t.sent[0].signals.values() if v != 1)
+    assert p.control[2] == {**table, "phi": 300.0, "c2": 18.0, "V_hi": 0.7}
+    s1 = SLMC.from_params("thesis", cylinder=0).settings
+    assert p.control[1] == {"phi": s1.phi, "c1": s1.c1, "c2": s1.c2, "V_hi": s1.V_hi, "V_low": s1.V_low}
+    with pytest.raises(CommandError, match=r"unknown control variable\(s\) \['gain'\]; allowed \['V_hi', 'V_low', 'c1', 'c2', 'phi'\]"):
+        p.send_control(2, gain=1.0, phi=200.0)
+    with pytest.raises(CommandError, match=r"send_control to node 2: SLMCSettings.phi = 0.0"):
+        p.send_control(2, phi=0.0)
+    with pytest.raises(CommandError, match=r"send_control to node 1: SLMCSettings.V_low"):
+        p.send_control(1, V_low=5.5)  # the offsets are at most 5 V (SLMCSettings)
+    with pytest.raises(CommandError, match="cylinder 3 is not an armed cylinder"):
+        p.send_control(3, phi=300.0)  # present, not driven
+    assert len(t.sent) == 2 and p.control[2]["phi"] == 300.0  # nothing bad went out or was kept
+
+
+def test_set_mode_switches_every_driven_node_with_its_last_control_variables():
+    t = Recorder()
+    p = FramePlatform(t, "thesis", cylinders=(1, 3))
+    p.activate()
+    p.send_control(3, phi=250.0)
+    t.sent.clear()
+    p.set_mode("Reference")
+    assert p.mode == Mode.REFERENCE
+    assert t.sent == [Frame("ControlUpdate", c, {**p.control[c], "mode": 1}) for c in (1, 3)]
+    assert t.sent[1].signals["phi"] == 250.0
+    with pytest.raises(CommandError, match="valve command on an interface in reference-position mode"):
+        p.write(Command(valve=[5.0, 5.0]))
+    p.set_mode(Mode.VALVE)
+    assert p.mode == Mode.VALVE and [f.signals["mode"] for f in t.sent[2:]] == [0, 0]
+    buffered = FramePlatform(t, "thesis", mode="reference", buffer=0.5)
+    buffered.activate()
+    sent = len(t.sent)
+    with pytest.raises(CommandError, match="set_mode: the reference buffer needs reference mode"):
+        buffered.set_mode("valve")
+    assert buffered.mode == Mode.REFERENCE and len(t.sent) == sent
+    buffered.set_mode("reference")
+    assert [f.signals["mode"] for f in t.sent[sent:]] == [1, 1, 1]
+
+
+def test_zero_encoder_is_a_node_command_with_the_nodes_next_sequence_number():
+    t = Recorder()
+    p = FramePlatform(t, "thesis", cylinders=(2, 3))
+    p.activate()  # SET_BUFFER (seq 0) and ARM (seq 1) to each node
+    t.sent.clear()
+    p.zero_encoder(3)
+    p.zero_encoder(3)
+    assert t.sent == [Frame("NodeCommand", 3, {"command": NodeCommand.ZERO_ENCODER, "argument": 0, "seq": s}) for s in (2, 3)]
+    for bad in (1, 4, "2"):
+        with pytest.raises(CommandError, match=rf"zero_encoder: cylinder {bad!r} is not one of \[2, 3\]"):
+            p.zero_encoder(bad)
+    assert len(t.sent) == 2
+
+
+def test_reference_backlog_is_what_the_stream_lacks_of_the_buffer_beyond_the_next_row():
+    """At tick k with a B-sample buffer the stream should have reached sample k + B; the backlog
+    is the rows from its next due sample to k + B, less the row the loop writes anyway."""
+    t = Recorder()
+    p = FramePlatform(t, mode="reference", buffer=0.5)  # B = 50
+    p.read()  # tick 0
+    assert p.reference_backlog() == 0  # nothing streamed yet
+    p.write(Command(reference=[0.6, 0.6, 0.6]))  # for sample 50; next due 51
+    assert p.reference_backlog() == 0
+    for _ in range(5):
+        p.read()  # tick 5: the stream should reach 55; 51..55 lack, one is the next row
+    assert p.reference_backlog() == 4
+    t.sent.clear()
+    p.write(Command(reference=np.full((1 + 4, 3), 0.6)))
+    assert sorted({f.signals["tick"] for f in t.sent}) == [51, 52, 53, 54, 55]
+    assert p.reference_backlog() == 0
+    for _ in range(3):
+        p.read()
+    assert p.reference_backlog() == 8 + 50 - 56
+    p.write(Command(reference=np.full((10, 3), 0.6)))  # ahead of the buffer: no backlog, not negative
+    assert p.reference_backlog() == 0
+    unbuffered = FramePlatform(Recorder(), mode="reference")
+    for _ in range(5):
+        unbuffered.read()
+    unbuffered.write(Command(reference=[0.6, 0.6, 0.6]))
+    assert unbuffered.reference_backlog() == 0
+
+
+def test_an_interface_without_a_stream_owes_no_backlog():
+    """The base PlatformInterface's answer, for implementations without the reference buffer."""
+
+    class Bare(iface.PlatformInterface):
+        activate = read = write = emergency_stop = deactivate = lambda self, *a: None
+
+    assert Bare().reference_backlog() == 0
+
+
+def test_unbuffered_reference_sends_row_0_tagged_with_the_current_sample():
+    t = Recorder()
+    p = FramePlatform(t, mode="reference")
+    p.read()
+    p.read()  # tick 1
+    p.write(Command(reference=[[0.5, 0.6, 0.7], [0.1, 0.1, 0.1]]))  # the preview's later rows stay on the PC
+    p._tick = 65536 + 4  # the 16-bit tick field wraps
+    p.write(Command(reference=[0.2, 0.3, 0.4]))
+    assert t.sent == [Frame("ReferenceCommand", c, {"reference": x, "tick": tick, "seq": seq})
+                      for tick, seq, row in ((1, 0, (0.5, 0.6, 0.7)), (4, 1, (0.2, 0.3, 0.4))) for c, x in zip((1, 2, 3), row)]
+
+
+def test_buffered_stream_goes_on_across_writes_and_drops_rows_already_due():
+    t = Recorder()
+    p = FramePlatform(t, cylinders=(2,), mode="reference", buffer=0.05)  # 5 samples
+    p.read()  # tick 0
+    p.write(Command(reference=[0.5]))  # sample 5
+    p.read()  # tick 1
+    p.write(Command(reference=[0.51]))  # the stream's next sample, 6 (not 1 + 5)
+    for _ in range(9):
+        p.read()  # tick 10: samples 7 to 10 are past or due now
+    p.write(Command(reference=[[0.52], [0.53], [0.54], [0.55], [0.56]]))
+    assert [(f.signals["tick"], f.signals["reference"], f.signals["seq"]) for f in t.sent] == [(5, 0.5, 0), (6, 0.51, 1), (11, 0.56, 2)]
+    assert p.counters["late_references"] == 4
