@@ -609,3 +609,18 @@ def test_onboard_preview_is_the_buffered_stream_a_missing_sample_holding_the_one
         [0.62, 0.62, 0.64, 0.65],
         [0.62, 0.64, 0.65, 0.65],  # 22 lacks its own: 21's is held (fresh), 25 holds 24's
     ]
+
+
+def test_an_onboard_mpc_node_rejects_other_offsets_and_takes_its_own():
+    """The reported case: a ControlUpdate with offsets other than the compiled MPC's (its
+    configure raises ControllerError) used to escape NodeFirmware.handle and kill the node."""
+    from msplab.codegen.onboard_mpc import OnboardMPC
+
+    mpc = OnboardMPC.from_params("thesis", cylinder=1)  # not attached: configure needs no C
+    n = NodeFirmware(2, mpc, mpc.control.V_hi, mpc.control.V_low)
+    update = {"phi": 300.0, "c1": 500.0, "c2": 18.0, "V_hi": mpc.control.V_hi, "V_low": mpc.control.V_low, "mode": 1}
+    n.handle(Frame("ControlUpdate", 2, {**update, "V_hi": mpc.control.V_hi + 0.1}), 0)
+    assert n.counters["rejected"] == 1 and n.mode == Mode.VALVE and n.V_hi == mpc.control.V_hi
+    assert mpc.fallback.settings.phi != 300.0
+    n.handle(Frame("ControlUpdate", 2, update), 0)
+    assert n.counters["rejected"] == 1 and n.mode == Mode.REFERENCE and mpc.fallback.settings.phi == 300.0

@@ -354,3 +354,41 @@ def test_progress_bar_only_when_asked(capsys):
     assert capsys.readouterr().err == ""
     run(TwinPlatform("thesis"), bank(), REF[:5], progress=True)
     assert "sample" in capsys.readouterr().err
+
+
+def test_observe_sees_each_sample_just_after_it_was_written():
+    seen = []
+
+    def observe(k, log):
+        seen.append((k, log.u[k].tolist(), bool(np.isnan(log.u[k + 1:]).all())))
+
+    out = lambda k: np.full(3, 5.0 + 0.25 * k)  # noqa: E731
+    run(TwinPlatform("thesis"), Scripted(out), REF[:6], observe=observe)
+    assert seen == [(k, out(k).tolist(), True) for k in range(6)]  # rows after k not yet written
+
+
+class Stalling(Wrapped):
+    """A TwinPlatform whose nodes run one sample on while the PC stalls before its read ``at``."""
+
+    def __init__(self, at, **kw):
+        super().__init__(lambda k, m: m, **kw)
+        self.at = at
+
+    def read(self, timeout=0.0):
+        if self.k == self.at:
+            self.inner.read(timeout)
+        return super().read(timeout)
+
+
+def test_buffered_reference_is_streamed_row_by_row_and_a_stall_leaves_no_hole():
+    """Onboard mode with a 5-sample buffer: row j of the reference is due in node sample 5 + j
+    (the first read is sample 0), each row sent once; after the PC's stall at sample 10 the
+    next write carries the row the buffer lacks, so the due samples have no hole."""
+    interface = Stalling(10, mode="reference", buffer=0.05)
+    sent = []
+    send = interface.transport.send
+    interface.transport.send = lambda frame: (sent.append(frame), send(frame))[1]
+    run(interface, None, REF[:20])
+    streamed = [(f.signals["tick"], f.signals["reference"]) for f in sent if f.name == "ReferenceCommand" and f.node == 1]
+    # 20 samples and one stall: 21 rows, the last the reference's final row held
+    assert streamed == [(5 + j, x) for j, x in enumerate([*REF[:20, 0], REF[19, 0]])]
