@@ -237,15 +237,21 @@ def test_cylinder_controllers_preview_and_inputs():
 
 
 def test_giving_up_is_prompt(monkeypatch):
+    """On the loop's virtual clock (wall time under load would judge the machine): the loop
+    polls every T/50 = 0.2 ms, so it gives up within one poll of its deadline."""
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
     monkeypatch.setattr(loop, "FIRST_MEASUREMENT_TIMEOUT", 0.05)
 
     def nothing(k, m):
         return dataclasses.replace(m, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
 
-    start = time.perf_counter()
+    interface = Wrapped(nothing, realtime=True)
+    start = clock.now
     with pytest.raises(LinkError):
-        run(Wrapped(nothing, realtime=True), bank(), REF)
-    assert time.perf_counter() - start < 0.45  # polled every 0.2 ms, not every 0.5 s
+        run(interface, bank(), REF)
+    assert 0.05 < clock.now - start <= 0.05 + 0.01 / 50 + 1e-9
+    assert interface.k == pytest.approx(0.05 / (0.01 / 50) + 1, abs=1)  # a read per poll
 
 
 class FakeClock:
