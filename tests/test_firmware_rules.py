@@ -624,3 +624,27 @@ def test_an_onboard_mpc_node_rejects_other_offsets_and_takes_its_own():
     assert mpc.fallback.settings.phi != 300.0
     n.handle(Frame("ControlUpdate", 2, update), 0)
     assert n.counters["rejected"] == 1 and n.mode == Mode.REFERENCE and mpc.fallback.settings.phi == 300.0
+
+
+def test_rig_nodes_run_the_onboard_build_with_their_own_cylinder_and_gains(monkeypatch, tmp_path):
+    """``TwinRig(onboard=DIR)``: each node's controller is what ``onboard_controller`` makes of
+    DIR for its cylinder (None: the single actuator) and its own SLMC settings (Table 7.1 per
+    cylinder; the chapter 6 set for the single actuator). The build itself (C, minutes) is the
+    codegen tests' business; here it is stood in for by a recorder."""
+    from msplab.hardware import firmware
+
+    made = []
+
+    def recorder(directory, params, cylinder, settings):
+        made.append((directory, params, cylinder, settings))
+        return SLMC(settings)
+
+    monkeypatch.setattr(firmware, "onboard_controller", recorder)
+    rig = TwinRig("thesis", onboard=tmp_path)
+    expected = [SLMC.from_params("thesis", cylinder=i).settings for i in range(3)]
+    assert [(d, c, s) for d, _, c, s in made] == [(tmp_path, i, expected[i]) for i in range(3)]
+    assert all(p is rig.params for _, p, _, _ in made)
+    assert [n.controller.settings for n in rig.nodes] == expected
+    made.clear()
+    TwinRig("thesis", cylinders=1, onboard=tmp_path)
+    assert [(d, c, s) for d, _, c, s in made] == [(tmp_path, None, SLMC.from_params("thesis").settings)]

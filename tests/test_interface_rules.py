@@ -479,3 +479,19 @@ def test_buffered_stream_goes_on_across_writes_and_drops_rows_already_due():
     p.write(Command(reference=[[0.52], [0.53], [0.54], [0.55], [0.56]]))
     assert [(f.signals["tick"], f.signals["reference"], f.signals["seq"]) for f in t.sent] == [(5, 0.5, 0), (6, 0.51, 1), (11, 0.56, 2)]
     assert p.counters["late_references"] == 4
+
+
+def test_activation_restarts_the_reference_stream():
+    """ARM clears the nodes' buffers (firmware), so after a new activate the stream starts again
+    at the current sample plus the buffer, not where the last one stopped."""
+    t = Recorder()
+    p = FramePlatform(t, cylinders=(1,), mode="reference", buffer=0.05)
+    p.activate()
+    p.read()  # tick 0
+    p.write(Command(reference=[[0.5], [0.5], [0.5]]))  # samples 5, 6, 7
+    for _ in range(3):
+        p.read()  # tick 3
+    p.activate()
+    assert p.reference_backlog() == 0  # nothing streamed since
+    p.write(Command(reference=[0.6]))
+    assert [f.signals["tick"] for f in t.sent if f.name == "ReferenceCommand"] == [5, 6, 7, 3 + 5]
