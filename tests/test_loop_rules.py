@@ -149,6 +149,7 @@ def test_log_alignment_and_counts():
     assert log.tick.tolist() == list(range(20)) and log.t.tolist() == pytest.approx(np.arange(20) * 0.01)
     assert log.fresh.all() and log.faults["missing"] == 0 and log.faults["timing_violations"] == 0
     assert np.isfinite(log.busy).all() and (np.diff(log.wall) >= 0).all()
+    assert log.realtime is False  # simulated time: wall and busy say how fast the twin ran
     short = log.trimmed(5)
     assert short.y.shape == (5, 3) and short.u_applied.shape == (5, 3) and short.faults is log.faults
 
@@ -176,7 +177,7 @@ def test_real_time_loop_sleeps_out_its_samples_and_counts_an_overrun():
     t0 = time.perf_counter()
     log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(slow), REF[:30])
     assert time.perf_counter() - t0 >= 0.29  # 30 samples of 10 ms at the least
-    assert log.faults["overruns"] >= 1
+    assert log.faults["overruns"] >= 1 and log.realtime is True
 
 
 def test_real_time_loop_gives_up_without_positions(monkeypatch):
@@ -398,3 +399,29 @@ def test_buffered_reference_is_streamed_row_by_row_and_a_stall_leaves_no_hole():
     streamed = [(f.signals["tick"], f.signals["reference"]) for f in sent if f.name == "ReferenceCommand" and f.node == 1]
     # 20 samples and one stall: 21 rows, the last the reference's final row held
     assert streamed == [(5 + j, x) for j, x in enumerate([*REF[:20, 0], REF[19, 0]])]
+
+
+def test_log_time_is_the_first_positions_time_plus_k_samples():
+    """RunLog.t = t_0 + k T, t_0 the time of the first position (module's RunLog docstring),
+    whatever the ticks do after it; before any position (tick -1) the samples count from 0."""
+    later = TwinPlatform("thesis")
+    for _ in range(3):
+        later.read()  # the nodes are at tick 2: the run's first position is tick 3's
+    log = run(later, bank(), REF[:6])
+    assert log.tick.tolist() == [3, 4, 5, 6, 7, 8] and log.t.tolist() == pytest.approx(0.03 + 0.01 * np.arange(6))
+    stalled = run(Stalling(1), bank(), REF[:6])  # the nodes ran a sample on before the PC's read 1
+    assert stalled.tick.tolist() == [0, 2, 3, 4, 5, 6] and stalled.t.tolist() == pytest.approx(0.01 * np.arange(6))
+
+    def unheard(k, m):  # no position in the first two samples
+        return m if k >= 2 else dataclasses.replace(m, t=math.nan, tick=-1, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
+
+    log = run(Wrapped(unheard), bank(), REF[:6])
+    assert log.tick.tolist() == [-1, -1, 2, 3, 4, 5] and log.t.tolist() == pytest.approx(0.01 * np.arange(6))
+
+
+def test_real_time_log_time_starts_at_the_fresh_first_sample(monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
+    log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(lambda k: np.full(3, 5.0)), REF[:5])
+    # the first sample seen (tick 0) is never taken; the first fresh one after it is tick 1
+    assert log.tick.tolist() == [1, 2, 3, 4, 5] and log.t.tolist() == pytest.approx(0.01 + 0.01 * np.arange(5))
