@@ -17,6 +17,7 @@ import pytest
 from msplab.hardware import loop
 from msplab.hardware.interface import LinkError, TwinPlatform
 from msplab.hardware.loop import ESTOP_SAMPLES, CylinderControllers, run
+from msplab.hardware.protocol import dac_voltage
 from msplab.platform import make_controller
 from msplab.platform.controller import ControllerError
 
@@ -375,30 +376,31 @@ def test_observe_sees_each_sample_just_after_it_was_written():
 
 
 class Stalling(Wrapped):
-    """A TwinPlatform whose nodes run one sample on while the PC stalls before its read ``at``."""
+    """A TwinPlatform whose nodes run one sample on while the PC stalls before each read in ``at``."""
 
-    def __init__(self, at, **kw):
+    def __init__(self, *at, **kw):
         super().__init__(lambda k, m: m, **kw)
         self.at = at
 
     def read(self, timeout=0.0):
-        if self.k == self.at:
+        if self.k in self.at:
             self.inner.read(timeout)
         return super().read(timeout)
 
 
 def test_buffered_reference_is_streamed_row_by_row_and_a_stall_leaves_no_hole():
     """Onboard mode with a 5-sample buffer: row j of the reference is due in node sample 5 + j
-    (the first read is sample 0), each row sent once; after the PC's stall at sample 10 the
-    next write carries the row the buffer lacks, so the due samples have no hole."""
-    interface = Stalling(10, mode="reference", buffer=0.05)
+    (the first read is sample 0), each row sent once; after each of the PC's stalls (samples 10
+    and 15) the next write carries the row the buffer lacks, so the due samples have no hole;
+    past the reference's end its last row is held."""
+    interface = Stalling(10, 15, mode="reference", buffer=0.05)
     sent = []
     send = interface.transport.send
     interface.transport.send = lambda frame: (sent.append(frame), send(frame))[1]
     run(interface, None, REF[:20])
     streamed = [(f.signals["tick"], f.signals["reference"]) for f in sent if f.name == "ReferenceCommand" and f.node == 1]
-    # 20 samples and one stall: 21 rows, the last the reference's final row held
-    assert streamed == [(5 + j, x) for j, x in enumerate([*REF[:20, 0], REF[19, 0]])]
+    # 20 samples and two stalls: 22 rows, the last two the reference's final row held
+    assert streamed == [(5 + j, x) for j, x in enumerate([*REF[:20, 0], REF[19, 0], REF[19, 0]])]
 
 
 def test_log_time_is_the_first_positions_time_plus_k_samples():
@@ -425,3 +427,51 @@ def test_real_time_log_time_starts_at_the_fresh_first_sample(monkeypatch):
     log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(lambda k: np.full(3, 5.0)), REF[:5])
     # the first sample seen (tick 0) is never taken; the first fresh one after it is tick 1
     assert log.tick.tolist() == [1, 2, 3, 4, 5] and log.t.tolist() == pytest.approx(0.01 + 0.01 * np.arange(5))
+
+
+def _with_status(m, i, **bits):
+    status = list(m.status)
+    status[i] = dataclasses.replace(status[i], **bits)
+    return dataclasses.replace(m, status=tuple(status))
+
+
+def test_glitches_trips_and_applied_valves_in_the_log():
+    """A 200 mm jump of cylinder 1's reading at sample 5 (over the 30 mm a piston can move in
+    10 ms) is held back and counted; node 2's watchdog bit at samples 3 and 4 is counted; a
+    position that did not arrive (cylinder 3 at sample 7 and at the final read) leaves the
+    valve applied over the sample before unknown (NaN), not the stale status's."""
+
+    def change(k, m):
+        if k == 5:
+            strokes = m.strokes.copy()
+            strokes[0] += 0.2
+            m = dataclasses.replace(m, strokes=strokes)
+        if k in (3, 4):
+            m = _with_status(m, 1, watchdog_trip=True)
+        if k in (7, 12):
+            fresh = m.fresh.copy()
+            fresh[2] = False
+            m = dataclasses.replace(m, fresh=fresh)
+        return m
+
+    log = run(Wrapped(change), Scripted(lambda k: np.full(3, 6.0)), REF[:12])
+    assert np.argwhere(log.glitch).tolist() == [[5, 0]] and log.faults["glitches"] == 1
+    assert log.y_used[5, 0] == log.y[4, 0] and log.y_used[6, 0] == log.y[6, 0]
+    assert np.argwhere(log.watchdog_trip).tolist() == [[3, 1], [4, 1]] and log.faults["watchdog_trips"] == 2
+    missing = np.argwhere(np.isnan(log.u_applied)).tolist()
+    assert missing == [[6, 2], [11, 2]]  # reported with the positions of samples 7 and 12
+    assert (log.u_applied[~np.isnan(log.u_applied)] == dac_voltage(6.0)).all()  # the DAC's nearest step
+
+
+def test_stop_sees_the_measurement_and_an_estop_near_the_end_has_no_final_read():
+    """``stop(k, measurement)``; a stop two samples before the end runs the reference out
+    while logging (ESTOP_SAMPLES is more than what is left), and no final read follows: the
+    valve over the last sample stays unknown."""
+    log = run(TwinPlatform("thesis"), bank(), REF[:10], stop=lambda k, m: m.tick == 8)
+    assert len(log.t) == 10 and log.faults["estops"] == 1
+    assert np.isnan(log.u_applied[-1]).all() and np.isfinite(log.u_applied[:-1]).all()
+
+
+def test_busy_is_the_time_within_each_sample():
+    log = run(TwinPlatform("thesis"), bank(), REF[:10])
+    assert (log.busy >= 0).all() and (log.busy[:-1] <= np.diff(log.wall)).all()
