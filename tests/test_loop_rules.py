@@ -357,7 +357,15 @@ def test_an_interface_that_fails_to_activate_is_not_deactivated():
     assert f.deactivated is False
 
 
-def test_progress_bar_only_when_asked(capsys):
+def test_progress_bar_only_when_asked(capsys, monkeypatch):
+    # tqdm's default lock holds a multiprocessing RLock, one semaphore shared by every process
+    # forked after it exists (mutmut forks a process per mutant): one killed while holding it
+    # would hang every later bar. A thread lock is all a single run needs.
+    import threading
+
+    from tqdm import tqdm
+
+    monkeypatch.setattr(tqdm, "_lock", threading.RLock(), raising=False)
     run(TwinPlatform("thesis"), bank(), REF[:5])
     assert capsys.readouterr().err == ""
     run(TwinPlatform("thesis"), bank(), REF[:5], progress=True)
