@@ -323,7 +323,7 @@ def run(
                 interface.write(Command(reference=padded[rows]))
                 streamed += rows.size
             else:
-                u = _controller_output(controller, log, k, held, padded[k : k + preview], flat, n, interface, counts)
+                u = _controller_output(controller, log, k, held, padded[k : k + preview], flat, n, counts)
                 closing = stale > HOLD_SAMPLES
                 if closing.any():
                     counts["stale_closed"] += int(closing.sum())
@@ -363,7 +363,7 @@ def _record(log: RunLog, k: int, m: Measurement) -> None:
         getattr(log, name)[k] = m.flag(name) & m.fresh
 
 
-def _controller_output(controller, log, k, y, preview, flat, n, interface, counts) -> np.ndarray:
+def _controller_output(controller, log, k, y, preview, flat, n, counts) -> np.ndarray:
     """The controller's valve voltages for sample k, or all closed if they are rejected."""
     closed = np.full(n, VALVE_CLOSED)
     if not np.all(np.isfinite(y)):
