@@ -17,6 +17,7 @@ import pytest
 from msplab.hardware import loop
 from msplab.hardware.interface import LinkError, TwinPlatform
 from msplab.hardware.loop import ESTOP_SAMPLES, CylinderControllers, run
+from msplab.hardware.protocol import dac_voltage
 from msplab.platform import make_controller
 from msplab.platform.controller import ControllerError
 
@@ -149,6 +150,7 @@ def test_log_alignment_and_counts():
     assert log.tick.tolist() == list(range(20)) and log.t.tolist() == pytest.approx(np.arange(20) * 0.01)
     assert log.fresh.all() and log.faults["missing"] == 0 and log.faults["timing_violations"] == 0
     assert np.isfinite(log.busy).all() and (np.diff(log.wall) >= 0).all()
+    assert log.realtime is False  # simulated time: wall and busy say how fast the twin ran
     short = log.trimmed(5)
     assert short.y.shape == (5, 3) and short.u_applied.shape == (5, 3) and short.faults is log.faults
 
@@ -176,7 +178,7 @@ def test_real_time_loop_sleeps_out_its_samples_and_counts_an_overrun():
     t0 = time.perf_counter()
     log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(slow), REF[:30])
     assert time.perf_counter() - t0 >= 0.29  # 30 samples of 10 ms at the least
-    assert log.faults["overruns"] >= 1
+    assert log.faults["overruns"] >= 1 and log.realtime is True
 
 
 def test_real_time_loop_gives_up_without_positions(monkeypatch):
@@ -237,15 +239,21 @@ def test_cylinder_controllers_preview_and_inputs():
 
 
 def test_giving_up_is_prompt(monkeypatch):
+    """On the loop's virtual clock (wall time under load would judge the machine): the loop
+    polls every T/50 = 0.2 ms, so it gives up within one poll of its deadline."""
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
     monkeypatch.setattr(loop, "FIRST_MEASUREMENT_TIMEOUT", 0.05)
 
     def nothing(k, m):
         return dataclasses.replace(m, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
 
-    start = time.perf_counter()
+    interface = Wrapped(nothing, realtime=True)
+    start = clock.now
     with pytest.raises(LinkError):
-        run(Wrapped(nothing, realtime=True), bank(), REF)
-    assert time.perf_counter() - start < 0.45  # polled every 0.2 ms, not every 0.5 s
+        run(interface, bank(), REF)
+    assert 0.05 < clock.now - start <= 0.05 + 0.01 / 50 + 1e-9
+    assert interface.k == pytest.approx(0.05 / (0.01 / 50) + 1, abs=1)  # a read per poll
 
 
 class FakeClock:
@@ -349,8 +357,129 @@ def test_an_interface_that_fails_to_activate_is_not_deactivated():
     assert f.deactivated is False
 
 
-def test_progress_bar_only_when_asked(capsys):
+def test_progress_bar_only_when_asked(capsys, monkeypatch):
+    # tqdm's default lock holds a multiprocessing RLock, one semaphore shared by every process
+    # forked after it exists (mutmut forks a process per mutant): one killed while holding it
+    # would hang every later bar. A thread lock is all a single run needs.
+    import threading
+
+    from tqdm import tqdm
+
+    monkeypatch.setattr(tqdm, "_lock", threading.RLock(), raising=False)
     run(TwinPlatform("thesis"), bank(), REF[:5])
     assert capsys.readouterr().err == ""
     run(TwinPlatform("thesis"), bank(), REF[:5], progress=True)
     assert "sample" in capsys.readouterr().err
+
+
+def test_observe_sees_each_sample_just_after_it_was_written():
+    seen = []
+
+    def observe(k, log):
+        seen.append((k, log.u[k].tolist(), bool(np.isnan(log.u[k + 1:]).all())))
+
+    out = lambda k: np.full(3, 5.0 + 0.25 * k)  # noqa: E731
+    run(TwinPlatform("thesis"), Scripted(out), REF[:6], observe=observe)
+    assert seen == [(k, out(k).tolist(), True) for k in range(6)]  # rows after k not yet written
+
+
+class Stalling(Wrapped):
+    """A TwinPlatform whose nodes run one sample on while the PC stalls before each read in ``at``."""
+
+    def __init__(self, *at, **kw):
+        super().__init__(lambda k, m: m, **kw)
+        self.at = at
+
+    def read(self, timeout=0.0):
+        if self.k in self.at:
+            self.inner.read(timeout)
+        return super().read(timeout)
+
+
+def test_buffered_reference_is_streamed_row_by_row_and_a_stall_leaves_no_hole():
+    """Onboard mode with a 5-sample buffer: row j of the reference is due in node sample 5 + j
+    (the first read is sample 0), each row sent once; after each of the PC's stalls (samples 10
+    and 15) the next write carries the row the buffer lacks, so the due samples have no hole;
+    past the reference's end its last row is held."""
+    interface = Stalling(10, 15, mode="reference", buffer=0.05)
+    sent = []
+    send = interface.transport.send
+    interface.transport.send = lambda frame: (sent.append(frame), send(frame))[1]
+    run(interface, None, REF[:20])
+    streamed = [(f.signals["tick"], f.signals["reference"]) for f in sent if f.name == "ReferenceCommand" and f.node == 1]
+    # 20 samples and two stalls: 22 rows, the last two the reference's final row held
+    assert streamed == [(5 + j, x) for j, x in enumerate([*REF[:20, 0], REF[19, 0], REF[19, 0]])]
+
+
+def test_log_time_is_the_first_positions_time_plus_k_samples():
+    """RunLog.t = t_0 + k T, t_0 the time of the first position (module's RunLog docstring),
+    whatever the ticks do after it; before any position (tick -1) the samples count from 0."""
+    later = TwinPlatform("thesis")
+    for _ in range(3):
+        later.read()  # the nodes are at tick 2: the run's first position is tick 3's
+    log = run(later, bank(), REF[:6])
+    assert log.tick.tolist() == [3, 4, 5, 6, 7, 8] and log.t.tolist() == pytest.approx(0.03 + 0.01 * np.arange(6))
+    stalled = run(Stalling(1), bank(), REF[:6])  # the nodes ran a sample on before the PC's read 1
+    assert stalled.tick.tolist() == [0, 2, 3, 4, 5, 6] and stalled.t.tolist() == pytest.approx(0.01 * np.arange(6))
+
+    def unheard(k, m):  # no position in the first two samples
+        return m if k >= 2 else dataclasses.replace(m, t=math.nan, tick=-1, strokes=np.full(3, np.nan), fresh=np.zeros(3, bool))
+
+    log = run(Wrapped(unheard), bank(), REF[:6])
+    assert log.tick.tolist() == [-1, -1, 2, 3, 4, 5] and log.t.tolist() == pytest.approx(0.01 * np.arange(6))
+
+
+def test_real_time_log_time_starts_at_the_fresh_first_sample(monkeypatch):
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
+    log = run(Wrapped(lambda k, m: m, realtime=True), Scripted(lambda k: np.full(3, 5.0)), REF[:5])
+    # the first sample seen (tick 0) is never taken; the first fresh one after it is tick 1
+    assert log.tick.tolist() == [1, 2, 3, 4, 5] and log.t.tolist() == pytest.approx(0.01 + 0.01 * np.arange(5))
+
+
+def _with_status(m, i, **bits):
+    status = list(m.status)
+    status[i] = dataclasses.replace(status[i], **bits)
+    return dataclasses.replace(m, status=tuple(status))
+
+
+def test_glitches_trips_and_applied_valves_in_the_log():
+    """A 200 mm jump of cylinder 1's reading at sample 5 (over the 30 mm a piston can move in
+    10 ms) is held back and counted; node 2's watchdog bit at samples 3 and 4 is counted; a
+    position that did not arrive (cylinder 3 at sample 7 and at the final read) leaves the
+    valve applied over the sample before unknown (NaN), not the stale status's."""
+
+    def change(k, m):
+        if k == 5:
+            strokes = m.strokes.copy()
+            strokes[0] += 0.2
+            m = dataclasses.replace(m, strokes=strokes)
+        if k in (3, 4):
+            m = _with_status(m, 1, watchdog_trip=True)
+        if k in (7, 12):
+            fresh = m.fresh.copy()
+            fresh[2] = False
+            m = dataclasses.replace(m, fresh=fresh)
+        return m
+
+    log = run(Wrapped(change), Scripted(lambda k: np.full(3, 6.0)), REF[:12])
+    assert np.argwhere(log.glitch).tolist() == [[5, 0]] and log.faults["glitches"] == 1
+    assert log.y_used[5, 0] == log.y[4, 0] and log.y_used[6, 0] == log.y[6, 0]
+    assert np.argwhere(log.watchdog_trip).tolist() == [[3, 1], [4, 1]] and log.faults["watchdog_trips"] == 2
+    missing = np.argwhere(np.isnan(log.u_applied)).tolist()
+    assert missing == [[6, 2], [11, 2]]  # reported with the positions of samples 7 and 12
+    assert (log.u_applied[~np.isnan(log.u_applied)] == dac_voltage(6.0)).all()  # the DAC's nearest step
+
+
+def test_stop_sees_the_measurement_and_an_estop_near_the_end_has_no_final_read():
+    """``stop(k, measurement)``; a stop two samples before the end runs the reference out
+    while logging (ESTOP_SAMPLES is more than what is left), and no final read follows: the
+    valve over the last sample stays unknown."""
+    log = run(TwinPlatform("thesis"), bank(), REF[:10], stop=lambda k, m: m.tick == 8)
+    assert len(log.t) == 10 and log.faults["estops"] == 1
+    assert np.isnan(log.u_applied[-1]).all() and np.isfinite(log.u_applied[:-1]).all()
+
+
+def test_busy_is_the_time_within_each_sample():
+    log = run(TwinPlatform("thesis"), bank(), REF[:10])
+    assert (log.busy >= 0).all() and (log.busy[:-1] <= np.diff(log.wall)).all()
