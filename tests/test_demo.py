@@ -44,7 +44,16 @@ def test_quick_demo_prints_the_table_and_writes_valid_figures(tmp_path, capsys):
         assert abs(row["V_hi"] - row["table_7_1"][0]) < 0.05 and abs(row["V_low"] - row["table_7_1"][1]) < 0.05
     for r in rows:
         assert r["rejected"] == 0 and r["lockdowns"] == 0
-        assert 0 < r["heave_rms_aligned_mm"] <= r["heave_rms_mm"] + 1e-9
+        assert r["heave_rms_mm"] > 0 and r["heave_rms_aligned_mm"] > 0
+    # the aligned RMS is scored from the delay search's 1 s in, the raw from the window's start,
+    # so only a lagging controller's aligned error is sure to be the smaller: the SLMC's (~200 ms,
+    # issue 9); the MPC's raw error below the SLMC's aligned one on the same sea (issue 9)
+    by = {(r["reference"], r["controller"]): r for r in rows}
+    for ref in summary["job"]["references"]:
+        slmc = by[(ref, "slmc")]
+        assert slmc["heave_rms_aligned_mm"] < slmc["heave_rms_mm"], ref
+        if (ref, "mpc") in by:
+            assert by[(ref, "mpc")]["heave_rms_mm"] < slmc["heave_rms_aligned_mm"], ref
 
 
 @pytest.mark.heavy
