@@ -1,12 +1,16 @@
 """The identification sequence of 5.2 on logs whose answers are known (the logs of the other
 identification mutation tests: hand ramps, steps of known velocity, the linear model integrated
-exactly, a short twin log), and its helpers against their formulas (5.20)-(5.22)."""
+exactly, a short twin log), and its helpers against their formulas (5.20)-(5.22); the linear and
+nonlinear stages' wiring with those fits replaced by recorders of what they are given."""
 
+import dataclasses
+import inspect
 
 import numpy as np
 import pytest
 
-from msplab.identification import linearfit, pipeline
+from msplab import twin
+from msplab.identification import linearfit, nonlinear, pipeline, steps
 from msplab.identification.fitting import FitReport
 from msplab.identification.logs import Log
 from msplab.models.linear import linear_model
@@ -32,6 +36,11 @@ def test_result_verdict_and_forms():
     assert not bad.identified
     assert bad.to_dict()["reasons"] == ["linear: held-out validation fit 10.0 % is below 50 %"]
     assert bad.summary().splitlines()[-1] == "NOT IDENTIFIED: linear: held-out validation fit 10.0 % is below 50 %"
+    # Two stages' reasons, one after the other.
+    worse = pipeline.PipelineResult([_report("step", identified=False), _report("linear", identified=False)])
+    assert worse.summary().splitlines()[-1] == (
+        "NOT IDENTIFIED: step: held-out validation fit 10.0 % is below 50 %; linear: held-out validation fit 10.0 % is below 50 %"
+    )
 
 
 def test_ramp_log_test():
@@ -45,6 +54,9 @@ def test_ramp_log_test():
     # Steps of 11 mV are not a ramp's.
     u = np.r_[5.0, 5.0 + 0.011 * np.arange(1, 300)]
     assert not pipeline.is_ramp_log(Log(t=np.arange(300) * 0.01, u_valve=u[:, None], x=np.full((300, 1), 0.5)))
+    # Only samples away from 5 V are judged: 150 ramping ones after 2 s of rest are a ramp.
+    u = np.r_[np.full(200, 5.0), 5.0 + 0.005 * np.arange(1, 151)]
+    assert pipeline.is_ramp_log(Log(t=np.arange(350) * 0.01, u_valve=u[:, None], x=np.full((350, 1), 0.5)))
     # 80 % ramping is not "most" (more than 80 %).
     u = np.r_[5.0, 5.0 + 0.005 * np.arange(1, 201)]
     u[161:] = u[160]
@@ -78,16 +90,25 @@ def test_nonlinear_start_formula(thesis):
     # An offset smaller than 0.025 / K_v puts that edge at 0.
     out = pipeline.nonlinear_start(thesis, thesis, {"Kv": 0.5, "V_hi": 0.03, "V_low": 0.8})
     assert out.actuator.u_overlap == pytest.approx(0.375) and out.actuator.u_null == pytest.approx(-0.375)
+    # The edge rounding starts at 0.1 V whatever the given parameters' (here 0.3 V).
+    rounded = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, u_edge=0.3))
+    assert pipeline.nonlinear_start(rounded, thesis, lin).actuator.u_edge == 0.1
 
 
 def test_ramp_log_gives_offsets_only(thesis):
-    result = pipeline.identify(_ramp_log([0.62, -0.55]), thesis, cylinder=1)
+    # Offsets none of the prior's places holds (cylinders 0.74/0.58, 0.5/0.55, 0.55/0.78; 0.59/0.78).
+    log = _ramp_log([0.62, -0.47])
+    result = pipeline.identify(log, thesis, cylinder=1)
     assert [r.method for r in result.stages] == ["ramp"]
     assert result.skipped == {k: "a ramp log: offsets only" for k in ("step", "linear", "nonlinear")}
     assert result.params.cylinders[1].V_hi == pytest.approx(0.62, abs=1.01e-3)
-    assert result.params.cylinders[1].V_low == pytest.approx(0.55, abs=1.01e-3)
+    assert result.params.cylinders[1].V_low == pytest.approx(0.47, abs=1.01e-3)
     assert result.params.control.V_hi == result.params.cylinders[1].V_hi
     assert result.params.linear.Kv == thesis.linear.Kv
+    # By default the log is of cylinder 1 (index 0).
+    first = pipeline.identify(log, thesis).params.cylinders
+    assert (first[0].V_hi, first[0].V_low) == (result.params.cylinders[1].V_hi, result.params.cylinders[1].V_low)
+    assert first[1] == thesis.cylinders[1]
 
 
 def test_step_log_gives_kv_then_the_linear_model(thesis):
@@ -142,3 +163,117 @@ def test_random_twin_log_runs_the_nonlinear_stage(far, thesis):
         assert result.params.actuator == nl.params.actuator
     else:
         assert result.params.actuator.Cv == thesis.actuator.Cv
+
+
+def _random_log():
+    """A random valve input (neither ramps nor rests at 5 V): the linear and nonlinear stages' log."""
+    u = 5.0 + np.random.default_rng(2).uniform(-1.0, 1.0, 400)
+    return Log(t=np.arange(400) * 0.01, u_valve=u[:, None], x=np.full((400, 1), 0.6), source="random")
+
+
+@pytest.fixture
+def recorded(monkeypatch, thesis):
+    """The linear and nonlinear fits replaced by recorders: each linear start's fit figure is
+    taken from ``calls["scores"]``, its estimates are K_v 0.4 + 0.1 i, V_hi 0.61 + 0.01 i and
+    V_low 0.71 + 0.01 i for start i; the nonlinear fit returns ``calls["nl_report"]``."""
+    calls = {"linear": [], "nonlinear": [], "scores": [80.0, 90.0]}
+
+    def fit_linear(log, start, stroke=None):
+        i = len(calls["linear"]) % len(pipeline.LINEAR_STARTS)
+        calls["linear"].append((start, stroke))
+        estimates = {"Kv": 0.4 + 0.1 * i, "V_hi": 0.61 + 0.01 * i, "V_low": 0.71 + 0.01 * i}
+        return FitReport("linear", estimates, {k: 0.01 for k in estimates}, fit_percent=calls["scores"][i],
+                         params=dataclasses.replace(start, name=f"start {i}"))
+
+    def fit_nonlinear(log, params, **options):
+        calls["nonlinear"].append((params, options))
+        return calls["nl_report"]
+
+    monkeypatch.setattr(linearfit, "fit_linear", fit_linear)
+    monkeypatch.setattr(nonlinear, "fit_nonlinear", fit_nonlinear)
+    fitted = dataclasses.replace(thesis, actuator=dataclasses.replace(thesis.actuator, Cv=2.5 * thesis.actuator.Cv))
+    calls["nl_report"] = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, params=fitted)
+    return calls
+
+
+def test_linear_stage_keeps_the_best_start(recorded, thesis):
+    log = _random_log()
+    for scores, kept in (([80.0, 90.0], 1), ([90.0, 80.0], 0), ([None, 70.0], 1), ([70.0, None], 0)):
+        recorded["linear"].clear()
+        recorded["scores"] = scores
+        result = pipeline.identify(log, thesis, run_nonlinear=False, cylinder=2)
+        linear = result.stages[0]
+        assert linear.fit_percent == scores[kept] and linear.params.name == f"start {kept}"
+        # Each start: the model of LINEAR_STARTS' w_n and zeta, K_v and offsets generic, the prior's stroke.
+        for (start, stroke), (wn, zeta) in zip(recorded["linear"], pipeline.LINEAR_STARTS, strict=True):
+            model = linear_model(start.linear)
+            assert model.wn == pytest.approx(wn, rel=1e-12) and model.zeta == pytest.approx(zeta, rel=1e-12)
+            assert (start.linear.Kv, start.linear.V_hi, start.linear.V_low) == (0.5, 0.5, 0.5)
+            assert stroke == thesis.actuator.stroke
+        assert linear.extra["start"] == {"wn": pipeline.LINEAR_STARTS[kept][0], "zeta": pipeline.LINEAR_STARTS[kept][1],
+                                         "Kv": 0.5, "V_hi": 0.5, "V_low": 0.5}
+        # The kept fit's estimates in every place, on its own parameter set.
+        params = result.params
+        assert params.linear.Kv == pytest.approx(0.4 + 0.1 * kept, abs=1e-15)
+        offsets = (params.cylinders[2].V_hi, params.cylinders[2].V_low)
+        assert offsets == pytest.approx((0.61 + 0.01 * kept, 0.71 + 0.01 * kept), abs=1e-15)
+        assert (params.control.V_hi, params.linear.V_low) == (params.cylinders[2].V_hi, params.cylinders[2].V_low)
+        assert params.linear.volume_total == linear.params.linear.volume_total
+        assert params.name == "auto identification of random"
+    # A given stroke reaches the fits.
+    recorded["linear"].clear()
+    pipeline.identify(log, thesis, run_nonlinear=False, stroke=0.8)
+    assert [stroke for _, stroke in recorded["linear"]] == [0.8, 0.8]
+
+
+def test_nonlinear_stage_options_and_start(recorded, thesis):
+    log = _random_log()
+    result = pipeline.identify(log, thesis)
+    assert [r.method for r in result.stages] == ["linear", "nonlinear"] and "nonlinear" not in result.skipped
+    params, options = recorded["nonlinear"][0]
+    # Dead band free, mass held, three starts; the defaults: 120 s of wall time, the twin's
+    # substeps, the first NONLINEAR_SECONDS of the log, stick-slip friction, supply not given.
+    assert options == {"budget": 120.0, "valve": True, "friction": "stick-slip", "supply": None, "fit_mass": False,
+                       "substeps": inspect.signature(twin.Twin).parameters["substeps"].default, "starts": 3,
+                       "fit_seconds": pipeline.NONLINEAR_SECONDS}
+    # Started from the kept linear fit (start 1: K_v 0.5, V_hi 0.62, V_low 0.72) by nonlinear_start's
+    # formula, C_v scaled from the prior's.
+    assert params.actuator.Cv == pytest.approx(thesis.actuator.Cv * 0.5 / thesis.linear.Kv, rel=1e-12)
+    assert params.actuator.u_overlap == pytest.approx(0.62, rel=1e-12)
+    assert params.actuator.u_null == pytest.approx(-0.05, rel=1e-12)
+    # Identified: its actuator is the result's.
+    assert result.params.actuator == recorded["nl_report"].params.actuator
+    recorded["nonlinear"].clear()
+    pipeline.identify(log, thesis, nonlinear_budget=7.0, friction="stribeck", supply=6e5, substeps=2, nonlinear_seconds=None)
+    options = recorded["nonlinear"][0][1]
+    assert (options["budget"], options["friction"], options["supply"], options["substeps"], options["fit_seconds"]) == (
+        7.0, "stribeck", 6e5, 2, None)
+    # Not identified, or without parameters: the linear stage's actuator stays.
+    fitted = recorded["nl_report"].params
+    for report in (FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, fit_percent_validation=10.0, params=fitted),
+                   FitReport("nonlinear", {"a": 1.0}, {"a": 0.1})):
+        recorded["nl_report"] = report
+        assert pipeline.identify(log, thesis).params.actuator == thesis.actuator
+
+
+def test_step_stage_offsets_and_kv_start_the_linear_stage(recorded, monkeypatch, thesis):
+    given = []
+
+    def fit_steps(log, V_hi, V_low, stroke):
+        given.append((V_hi, V_low, stroke))
+        return recorded["step_report"]
+
+    monkeypatch.setattr(steps, "fit_steps", fit_steps)
+    # Offsets read off the steps: they and the steps' K_v start both linear fits.
+    recorded["step_report"] = FitReport("step", {"Kv": 0.45, "V_hi": 0.52, "V_low": 0.66}, {"Kv": 0.01})
+    result = pipeline.identify(_random_log(), thesis, stroke=0.9)
+    assert given == [(None, None, 0.9)] and [r.method for r in result.stages] == ["step", "linear"]
+    assert [(s.linear.Kv, s.linear.V_hi, s.linear.V_low) for s, _ in recorded["linear"]] == [(0.45, 0.52, 0.66)] * 2
+    assert result.skipped["nonlinear"] == "a step log: the nonlinear model is fitted to a random input"
+    assert recorded["nonlinear"] == []
+    # Offsets given and not read off the steps: the given ones go on.
+    recorded["linear"].clear()
+    recorded["step_report"] = FitReport("step", {"Kv": 0.45}, {"Kv": 0.01})
+    pipeline.identify(_random_log(), thesis, offsets=(0.57, 0.63))
+    assert given[-1] == (0.57, 0.63, thesis.actuator.stroke)
+    assert [(s.linear.Kv, s.linear.V_hi, s.linear.V_low) for s, _ in recorded["linear"]] == [(0.45, 0.57, 0.63)] * 2
