@@ -7,8 +7,12 @@ is v / u with u the control input of fig. 5.10, and a K_v(u) = a + b u design gi
 K_v(0.5 V) = a + b / 2 exactly.
 """
 
+import math
+
 import numpy as np
 import pytest
+from scipy import signal
+from scipy.optimize import curve_fit
 
 from msplab.identification import steps as st
 from msplab.identification.logs import Log, LogError
@@ -350,3 +354,125 @@ def test_mean_of_few_steps_and_its_error():
 def test_retracting_steps_alone():
     report = st.fit_steps(step_log(_holds([-0.4, -0.7, -1.0]), x0=1.0), V_HI, V_LOW)
     assert "Kv_ret" in report.estimates and report.estimates["Kv"] == report.estimates["Kv_ret"]
+
+
+def _approach_position(t, c, v, b, wn, zeta, a, tau, delay):
+    """``c + v h(t) + b tau (1 - e^(-t/tau))`` (m) with h the inverse Laplace transform of G(s)/s^2
+    (steps.unit_response's G) by scipy.signal.residue's partial fractions, not msplab's."""
+    num = np.array([(1 - a) * tau, 1.0]) * wn**2
+    den = np.polymul(np.polymul([tau, 1.0], [1.0, 2 * zeta * wn, wn**2]), [1.0, 0.0, 0.0])
+    r, p, _ = signal.residue(num, den)
+    s = np.maximum(t - delay, 0.0)
+    h, power = np.zeros(len(t), complex), 0
+    for i in range(len(p)):  # residue lists a repeated pole's terms by increasing power
+        power = power + 1 if i and abs(p[i] - p[i - 1]) < 1e-9 else 1
+        h += r[i] * s ** (power - 1) / math.factorial(power - 1) * np.exp(p[i] * s)
+    return c + v * np.where(s > 0, h.real, 0.0) + b * tau * -np.expm1(-t / tau)
+
+
+def _approach_model(t_all, *p):
+    """Every step's position, one after the other: (c, v, b) per step, then the shared shape."""
+    n = (len(p) - len(st.SHAPE)) // 3
+    t = t_all.reshape(n, -1)
+    return np.concatenate([_approach_position(t[i], *p[3 * i : 3 * i + 3], *p[3 * n :]) for i in range(n)])
+
+
+@pytest.mark.parametrize("noise", [0.0, 3e-4])
+def test_approach_fit_is_the_least_squares_of_its_model(noise):
+    # Three steps of one response (w_n 25 rad/s, zeta 0.5, a slow fraction 0.15 with tau 0.6 s,
+    # 30 ms dead time), each with its start, steady velocity and carried-over slow velocity.
+    shape = (25.0, 0.5, 0.15, 0.6, 0.03)
+    truth = np.r_[0.3, 0.1, 0.0, 0.5, 0.2, 0.01, 0.7, 0.3, -0.005, shape]
+    t = np.tile(np.arange(120) * 0.01, 3)
+    y = _approach_model(t, *truth) + noise * np.random.default_rng(4).standard_normal(len(t))
+    fit = st.approach_fit([(t[120 * i : 120 * (i + 1)], y[120 * i : 120 * (i + 1)]) for i in range(3)])
+    # The answer and its covariance by scipy's curve_fit on the model above: J^T J with the
+    # residual variance SSR / (N - 14), floored at the encoder's quantisation (count^2 / 12),
+    # which a noise-free record reaches.
+    floor = {"sigma": np.full(len(t), ENCODER_STEP / np.sqrt(12.0)), "absolute_sigma": True} if noise == 0 else {}
+    popt, pcov = curve_fit(_approach_model, t, y, p0=truth, ftol=1e-14, xtol=1e-14, gtol=1e-14, **floor)
+    se = np.sqrt(np.diag(pcov))
+    got = np.r_[fit.velocity_inf, [fit.shape[k] for k in st.SHAPE]]
+    got_se = np.r_[fit.velocity_inf_std, [fit.shape_std[k] for k in st.SHAPE]]
+    want, want_se = np.r_[popt[1:9:3], popt[9:]], np.r_[se[1:9:3], se[9:]]
+    assert np.all(np.abs(got - want) < 0.01 * want_se)
+    assert got_se == pytest.approx(want_se, rel=3e-4)
+    if noise == 0:
+        assert np.abs(got - np.r_[0.1, 0.2, 0.3, shape]).max() < 1e-8 and fit.rms < 1e-12
+    else:
+        assert fit.rms == pytest.approx(np.sqrt(np.mean((y - _approach_model(t, *popt)) ** 2)), rel=1e-8)
+
+
+def _model_steps(velocities, noise, shape=(25.0, 0.5, 0.15, 0.6, 0.03), seed=5):
+    """Extending steps (0.5 s rest, 1.2 s hold each) that follow the approach model exactly, with
+    Gaussian noise of ``noise`` m and the encoder's counts; each step's window mean (``velocity``)
+    set 10 % short of its steady velocity but the first's, set to it. (t, y, steps)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(len(velocities) * 170 + 50) * 0.01
+    y, mine = np.full(len(t), 0.3), []
+    for i, v in enumerate(velocities):
+        a, b = 50 + 170 * i, 170 * (i + 1)
+        y[a:b] = _approach_position(t[a:b] - t[a], y[a - 1], v, 0.0, *shape)
+        y[b:] = y[b - 1]
+        mine.append(st.Step(a, b, 5.0 + 0.6 + v, t[a], velocity=v if i == 0 else 0.9 * v, velocity_std=1e-4,
+                            window=(a + 40, b)))
+    y = np.round((y + noise * rng.standard_normal(len(t))) / ENCODER_STEP) * ENCODER_STEP
+    return t, y, mine
+
+
+def test_steady_velocities_from_the_approach_fit_where_it_holds():
+    shape = (25.0, 0.5, 0.15, 0.6, 0.03)
+    t, y, mine = _model_steps([0.1, 0.2, 0.3], noise=0.0, shape=shape)
+    warnings = []
+    velocity, velocity_std, summary = st._steady_velocities(t, y, mine, "ext", warnings)
+    # The fit of the holds from the switch to the end of the window (approach_fit, checked above).
+    fit = st.approach_fit([(t[s.start : s.window[1]] - t[s.start], y[s.start : s.window[1]]) for s in mine])
+    assert velocity_std == pytest.approx(fit.velocity_inf_std, rel=1e-12)
+    assert [s.velocity_inf_std for s in mine] == pytest.approx(fit.velocity_inf_std, rel=1e-12)
+    # Encoder counts only: the residual is the quantisation's (count / sqrt 12), the steady
+    # velocities and the shape the model's within three standard errors.
+    assert summary["velocity"] == "steady" and summary["rms_m"] < st.RESPONSE_RMS * ENCODER_STEP / np.sqrt(12.0)
+    assert np.all(np.abs(velocity - [0.1, 0.2, 0.3]) < 3 * velocity_std) and [s.velocity_inf for s in mine] == list(velocity)
+    for name, value in zip(st.SHAPE, shape):
+        assert abs(summary["shape"][name] - value) < 3 * summary["shape_std"][name], name
+    # The two steps whose window means read 10 % short are named; the first is not.
+    form = (f"(slow fraction {summary['shape']['slow_fraction']:+.3f}, tau {summary['shape']['tau']:.3g} "
+            f"+- {summary['shape_std']['tau']:.2g} s)")
+    assert warnings == [
+        f"step at t = {s.t0:.2f} s to {s.u_valve:.3f} V: window mean {s.velocity:.4f} m/s, heading to "
+        f"{s.velocity_inf:.4f} +- {s.velocity_inf_std:.4f} m/s {form}: K_v rests on the extrapolation"
+        for s in mine[1:]
+    ]
+
+
+def test_window_means_where_the_approach_fit_fails():
+    # 0.5 mm of noise: the residual is about 4.5 encoder quantisations (over RESPONSE_RMS = 2).
+    t, y, mine = _model_steps([0.1, 0.2, 0.3], noise=5e-4)
+    warnings = []
+    velocity, velocity_std, summary = st._steady_velocities(t, y, mine, "ext", warnings)
+    assert summary["velocity"] == "window mean" and summary["rms_m"] == pytest.approx(5e-4, rel=0.1)
+    assert list(velocity) == [s.velocity for s in mine] and list(velocity_std) == [1e-4] * 3
+    assert len(warnings) == 1 and warnings[0].startswith(
+        f"the ext steps' responses do not follow one linear response (rms {1e3 * summary['rms_m']:.2f} mm against "
+        f"the encoder's {1e3 * ENCODER_STEP / np.sqrt(12.0):.2f} mm) (slow fraction ")
+    assert warnings[0].endswith(
+        ": K_v_ext is read from the windows' mean velocities, which a slow mode may leave short of steady")
+    # Slow steps, encoder counts only: the residual holds, the steady velocities are not fixed
+    # to STEADY_SE (2 %: the median relative standard error here is over it).
+    t, y, mine = _model_steps([0.004, 0.006, 0.008], noise=0.0)
+    warnings = []
+    velocity, _, summary = st._steady_velocities(t, y, mine, "ret", warnings)
+    relative = np.median([s.velocity_inf_std / abs(s.velocity_inf) for s in mine])
+    assert relative > st.STEADY_SE and summary["rms_m"] < st.RESPONSE_RMS * ENCODER_STEP / np.sqrt(12.0)
+    assert summary["velocity"] == "window mean" and list(velocity) == [s.velocity for s in mine]
+    assert warnings == [
+        f"the ret steps' responses do not fix their steady velocities (median standard error {100 * relative:.1f} %) "
+        f"(slow fraction {summary['shape']['slow_fraction']:+.3f}, tau {summary['shape']['tau']:.3g} +- "
+        f"{summary['shape_std']['tau']:.2g} s): K_v_ret is read from the windows' mean velocities, which a slow mode "
+        "may leave short of steady"
+    ]
+    # Both: named together.
+    t, y, mine = _model_steps([0.004, 0.006, 0.008], noise=5e-4)
+    warnings = []
+    st._steady_velocities(t, y, mine, "ret", warnings)
+    assert "mm) and do not fix their steady velocities (median standard error " in warnings[0]
