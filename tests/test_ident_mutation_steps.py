@@ -443,6 +443,13 @@ def test_steady_velocities_from_the_approach_fit_where_it_holds():
         f"{s.velocity_inf:.4f} +- {s.velocity_inf_std:.4f} m/s {form}: K_v rests on the extrapolation"
         for s in mine[1:]
     ]
+    # Named beyond two standard errors: window means 1.5, 2.5 and 1.9 of them off (the fit does
+    # not read the window means, so it is the same fit).
+    for s, k in zip(mine, (1.5, -2.5, 1.9)):
+        s.velocity = s.velocity_inf + k * s.velocity_inf_std
+    warnings = []
+    st._steady_velocities(t, y, mine, "ext", warnings)
+    assert len(warnings) == 1 and warnings[0].startswith(f"step at t = {mine[1].t0:.2f} s to ")
 
 
 def test_window_means_where_the_approach_fit_fails():
