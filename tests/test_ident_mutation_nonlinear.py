@@ -265,6 +265,11 @@ def test_rounding_budget_substeps_and_starts_checked(far_log, thesis):
     for bad in ({"substeps": 0}, {"substeps": 1.5}, {"starts": 0}, {"starts": 2.5}):
         with pytest.raises(ValueError, match="each must be a whole number >= 1"):
             nonlinear.fit_nonlinear(far_log, thesis, **bad)
+    # Three start factors (1.0, 0.7, 1.4): a fourth start would repeat the first (IPOPT is
+    # deterministic), so more than 3 is refused (3 runs in test_limits_budget_and_starts).
+    for bad in (4, 10):
+        with pytest.raises(ValueError, match=rf"starts = {bad}: at most 3 \(start factors 1.0, 0.7, 1.4"):
+            nonlinear.fit_nonlinear(far_log, thesis, starts=bad)
     # A budget spent before the solver starts: the first start still runs and stops at once.
     spent = nonlinear.fit_nonlinear(far_log, thesis, substeps=1, budget=1e-9, starts=3)
     assert spent.status == OVER_BUDGET and spent.iterations == 0 and not spent.identified
@@ -405,3 +410,40 @@ def test_the_next_start_runs_while_budget_is_left(far_log, far, monkeypatch):
     _scripted(monkeypatch, [("Maximum_Iterations_Exceeded", 2.0)], solutions[0])
     spent = nonlinear.fit_nonlinear(far_log, far, substeps=1, starts=2, budget=1e-6)
     assert len(spent.extra["starts"]) == 1 and spent.status == "Maximum_Iterations_Exceeded"
+
+
+def _stop_log(far, x0, level, seconds=2.0):
+    """A twin log (one substep, as :func:`_log`) with the valve held at ``level`` V from ``x0``
+    and no guard (neither "stop" nor "mirror"): the piston runs into an end stop and its
+    exhausting chamber empties to the atmosphere (measured: 1.01 bar), states the random
+    designs never reach."""
+    plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=3, substeps=1), 1000.0, seed=4)
+    return experiments.run(experiments.Experiment("held", np.full(int(round(seconds / 0.01)), level), x0, guard="none"), plant)
+
+
+@pytest.mark.parametrize("x0, level, end", [(1.0, 5.9, 1.2), (0.2, 4.0, 0.0)], ids=["extend", "retract"])
+def test_a_log_into_an_end_stop_with_a_chamber_at_atmosphere(far, x0, level, end):
+    # The state bounds must leave room for the piston at its end stop (0 and the 1.2 m
+    # stroke) and a chamber at the atmosphere: the fitted position follows the reading to a
+    # few encoder steps there, and C_v, beta and the mass are recovered within their errors.
+    log = _stop_log(far, x0, level)
+    a = far.actuator
+    assert abs(log.x[-1, 0] - end) < 2e-3 and min(log.p_A.min(), log.p_B.min()) < 1.1e5  # the log reaches both
+    fitted = nonlinear.fit_nonlinear(log, far, substeps=1, budget=60.0, validation_fraction=0.0)
+    # Converged; not 'identified': one stroke at one opening does not pin the friction forces.
+    assert fitted.status in fitting.CONVERGED
+    assert fitted.residuals["max_abs"] < 3 * twin.ENCODER_STEP
+    for name in ("Cv", "beta", "mass"):
+        assert abs(fitted.estimates[name] - getattr(a, name)) < 4 * fitted.std[name], name
+
+
+def test_supply_fitted_from_a_prior_far_below_it(far):
+    # No supply column, and a prior of 3 bar for the twin's 6 bar: the chambers (logged, up
+    # to 5.9 bar) lie above 1.5 x the prior's supply, so the pressure bound must not follow
+    # the prior; the fit finds the twin's supply within its errors.
+    log = _log(far, supply=False)
+    prior = dataclasses.replace(far, actuator=dataclasses.replace(far.actuator, P_supply=3e5))
+    fitted = nonlinear.fit_nonlinear(log, prior, substeps=1, budget=60.0)
+    e, s = fitted.estimates, fitted.std
+    assert fitted.identified and e["P_supply"] > 1.5 * 3e5
+    assert abs(e["P_supply"] - 6e5) < 4 * s["P_supply"] and s["P_supply"] < 2000.0

@@ -197,11 +197,12 @@ def fit_nonlinear(
         Rounding of the stick-slip friction clamp, N (module docstring); the returned
         parameter set carries it as ``F_round``.
     starts : int
-        Most starts of a multi-start (a whole number >= 1): the first from ``params``; while a
-        start fails (its solver neither converges nor runs out of budget) the next scales C_v
-        and the friction forces by 0.7, then 1.4. A converged start is kept over one that stopped unconverged (whose
-        iterate need not satisfy the model's steps, so its objective is no comparison); among
-        starts alike in that, the best objective.
+        Most starts of a multi-start (a whole number from 1 to 3): the first from ``params``;
+        while a start fails (its solver neither converges nor runs out of budget) the next
+        scales C_v and the friction forces by 0.7, then 1.4 (a fourth start would repeat the
+        first, and IPOPT is deterministic). A converged start is kept over one that stopped
+        unconverged (whose iterate need not satisfy the model's steps, so its objective is no
+        comparison); among starts alike in that, the best objective.
 
     Returns
     -------
@@ -215,6 +216,8 @@ def fit_nonlinear(
         raise ValueError(f"budget = {budget!r} s: must be > 0 (inf: no limit)")
     if not (int(substeps) == substeps >= 1 and int(starts) == starts >= 1):
         raise ValueError(f"substeps = {substeps!r}, starts = {starts!r}: each must be a whole number >= 1")
+    if starts > 3:  # a fourth start would repeat the first (factor 1.0): the same solve again
+        raise ValueError(f"starts = {starts!r}: at most 3 (start factors 1.0, 0.7, 1.4; a further start repeats one)")
     act = dataclasses.replace(params.actuator, F_round=float(rounding))
     warnings = excitation_warnings(log, min_duration=3.0, stroke=act.stroke)
     N = len(log.t)
