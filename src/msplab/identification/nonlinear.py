@@ -88,6 +88,8 @@ ROUNDING = 0.5
 CORRELATED = 3.0
 """Factor by which white-residual standard errors understate the uncertainty (AR(1) residuals,
 ``sqrt((1 + rho) / (1 - rho))``) above which the report warns that the model misses the log."""
+START_FACTORS = (1.0, 0.7, 1.4)
+"""Multi-start: the factors on C_v and the friction forces of each start, in order (``starts``)."""
 _Z_SCALE = np.array([1.0, 1.0, 1.0e5, 1.0e5])
 
 
@@ -216,8 +218,9 @@ def fit_nonlinear(
         raise ValueError(f"budget = {budget!r} s: must be > 0 (inf: no limit)")
     if not (int(substeps) == substeps >= 1 and int(starts) == starts >= 1):
         raise ValueError(f"substeps = {substeps!r}, starts = {starts!r}: each must be a whole number >= 1")
-    if starts > 3:  # a fourth start would repeat the first (factor 1.0): the same solve again
-        raise ValueError(f"starts = {starts!r}: at most 3 (start factors 1.0, 0.7, 1.4; a further start repeats one)")
+    if starts > len(START_FACTORS):  # a further start would repeat one: the same solve again
+        factors = ", ".join(map(str, START_FACTORS))
+        raise ValueError(f"starts = {starts!r}: at most {len(START_FACTORS)} (start factors {factors}; a further start repeats one)")
     act = dataclasses.replace(params.actuator, F_round=float(rounding))
     warnings = excitation_warnings(log, min_duration=3.0, stroke=act.stroke)
     N = len(log.t)
@@ -276,7 +279,7 @@ def fit_nonlinear(
     deadline = started + budget
     sol, tried = None, []
     for k in range(int(starts)):
-        factor = (1.0, 0.7, 1.4)[k % 3]
+        factor = START_FACTORS[k]
         start = theta0.copy()
         for i, n in enumerate(names_theta):
             if n in ("Cv", "F_static", "F_coulomb"):
