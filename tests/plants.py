@@ -22,11 +22,16 @@ shape (1,): hold one 10 ms sample, quantised reading at its end; this is
 it and closed-loop tests can drive it); ``plant.simulate(u_valve, x0) -> (t, x_encoder)``;
 ``plant.states(u_valve, x0) -> z`` (true states, (N + 1, 5): x, v, p_A, p_B, z_bristle).
 
-Answer keys (:func:`key_offsets`, :func:`key_kv`) run the thesis's own procedures on the true
-states of the plant, never its constructor arguments: an offset is the constant valve voltage
-(from 5 V) whose run reaches a mean velocity of 2.5 cm/s (section 5.2.2, found by bisection);
-K_v is the steady velocity of the +-0.5 V steps through the friction function with those
-offsets, per volt (5.25).
+Answer keys (:func:`key_offsets`, :func:`key_kv`) come from the plant's own equations and true
+states, never its constructor arguments: an offset is the constant valve voltage (from 5 V)
+whose run reaches a mean velocity of 2.5 cm/s (section 5.2.2, found by bisection); K_v is the
+steady velocity of the +-0.5 V steps through the friction function with those offsets, per
+volt (5.25), the steady velocity being the one at which the plant's equations have zero
+acceleration and zero chamber-pressure rates (:func:`steady_state`). The thesis read it as the
+mean velocity over the middle half of a full-stroke step (:func:`midstroke_kv`); on these rigs
+that mean is still a transient (the chambers' slow mode has a time constant that grows with
+the chamber length, so a longer stroke only stretches the approach: see
+tests/test_ident_foreign.py), and is kept only as the start of the zero-rate solve.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import fsolve
 
 ENCODER = 15.0 * np.pi / 128.0 * 1e-3
 """Encoder resolution, m."""
@@ -248,11 +254,12 @@ def key_offsets(plant: ForeignPlant, threshold: float = 0.025) -> tuple[float, f
     return out[0], out[1]
 
 
-def key_kv(plant: ForeignPlant, V_hi: float, V_low: float, u: float = 0.5) -> tuple[float, float]:
-    """(K_v extending, K_v retracting), m/(V s): steady true velocity of the +-u steps (5.25) per volt.
+def midstroke_kv(plant: ForeignPlant, V_hi: float, V_low: float, u: float = 0.5) -> tuple[float, float]:
+    """(extending, retracting), m/(V s): the thesis's reading of the +-u steps (5.25), per volt.
 
-    The steps start 5 % of the stroke from the end they leave; the steady velocity is the mean
-    true velocity over the middle half of the stroke.
+    The steps start from rest 5 % of the stroke from the end they leave; the velocity is the mean
+    true velocity over the middle half of the stroke (not steady on these rigs: see the module
+    docstring).
     """
     out = []
     for sign, level, x0 in ((1.0, 5.0 + V_hi + u, 0.05), (-1.0, 5.0 - V_low - u, 0.95)):
@@ -262,6 +269,49 @@ def key_kv(plant: ForeignPlant, V_hi: float, V_low: float, u: float = 0.5) -> tu
             raise RuntimeError(f"{plant.spec.name}: the {sign:+g} step crossed mid-stroke in {inside.sum()} samples")
         out.append(float(sign * z[inside, 1].mean()) / u)
     return out[0], out[1]
+
+
+def steady_state(spec: ForeignSpec, u_valve: float, guess: float) -> np.ndarray:
+    """(v m/s, p_A Pa, p_B Pa) at which the rig's equations have zero acceleration and chamber-pressure rates.
+
+    At a constant valve voltage ``u_valve`` (V), with the LuGre bristles at their steady
+    deflection sign(v) g(v) / sigma0 (dz = 0); the chamber volumes only scale the pressure
+    rates, so the state is the same at every position (solved at mid-stroke). scipy ``fsolve``
+    from the velocity ``guess`` (m/s) and the supply's 70 % / 60 % in the chambers.
+
+    Raises
+    ------
+    RuntimeError
+        When the solve does not converge, or lands on a velocity of the other sign than ``guess``
+        or on pressures outside (atmosphere, supply).
+    """
+    z, u = ca.SX.sym("z", 5), ca.SX.sym("u")
+    rhs = ca.Function("rhs", [z, u], [_rhs(z, u, spec)])
+
+    def balance(w):
+        v, pA, pB = w[0], w[1] * 1e5, w[2] * 1e5
+        g = spec.F_coulomb + (spec.F_static - spec.F_coulomb) * np.exp(-((v / spec.v_stribeck) ** 2))
+        bristle = np.sign(v) * g / spec.sigma0 if spec.friction == "lugre" else 0.0
+        d = np.asarray(rhs([spec.stroke / 2, v, pA, pB, bristle], u_valve), float).ravel()
+        return [d[1] / 10.0, d[2] / 1e6, d[3] / 1e6]
+
+    w, _, ok, msg = fsolve(balance, [guess, 0.7e-5 * spec.supply, 0.6e-5 * spec.supply], full_output=True, xtol=1e-12)
+    state = np.array([w[0], w[1] * 1e5, w[2] * 1e5])
+    if ok != 1 or np.sign(state[0]) != np.sign(guess) or not (P_ATM < state[1:]).all() or not (state[1:] < spec.supply).all():
+        raise RuntimeError(f"{spec.name}: no steady state at {u_valve:.4f} V from {guess:+.4f} m/s ({msg.strip()}): {state}")
+    return state
+
+
+def key_kv(plant: ForeignPlant, V_hi: float, V_low: float, u: float = 0.5) -> tuple[float, float]:
+    """(K_v extending, K_v retracting), m/(V s): steady velocity of the +-u steps (5.25) per volt.
+
+    :func:`steady_state` at 5 + V_hi + u and 5 - V_low - u V, started from :func:`midstroke_kv`.
+    """
+    guess = midstroke_kv(plant, V_hi, V_low, u)
+    return (
+        float(steady_state(plant.spec, 5.0 + V_hi + u, guess[0] * u)[0]) / u,
+        -float(steady_state(plant.spec, 5.0 - V_low - u, -guess[1] * u)[0]) / u,
+    )
 
 
 def user_prior(spec: ForeignSpec, params):

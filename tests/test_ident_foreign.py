@@ -1,20 +1,19 @@
 """Identification on logs of plants msplab did not build (tests/plants.py), against answer keys.
 
-The keys are the thesis's procedures run on each plant's true states (plants.key_offsets:
+The keys come from each plant's own equations and true states (plants.key_offsets:
 constant-valve runs bisected for a mean velocity of 2.5 cm/s; plants.key_kv: steady velocity
-of the +-0.5 V steps through the friction function with those offsets, per volt), never the
-plants' constructor values. Two plants far apart: a 12 kg LuGre rig on 5 bar and a 45 kg
-Stribeck rig on 8.5 bar, with different dead bands, valve laws and strokes.
+of the +-0.5 V steps through the friction function with those offsets, per volt, the plant's
+equations solved for zero acceleration and pressure rates), never the plants' constructor
+values. Two plants far apart: a 12 kg LuGre rig on 5 bar and a 45 kg Stribeck rig on 8.5 bar,
+with different dead bands, valve laws and strokes.
 """
 
 import dataclasses
 import functools
 import json
 
-import casadi as ca
 import numpy as np
 import pytest
-from scipy.optimize import fsolve
 
 import plants
 from msplab.cli import main
@@ -103,50 +102,88 @@ def test_step_log_gives_every_step(name):
     assert report.fit_percent > 95.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "K_v reads 5.0-8.5 % low (key offsets; SMALL 0.395/0.398 against 0.432/0.422, HEAVY 0.669/0.660 against "
-    "0.713/0.694): the windows' mean velocities are 84-97 % (ext) and 100-121 % (ret) of the plant's steady "
-    "velocity (its equations solved for dv = dp_A = dp_B = 0), and the step responses do not follow one linear "
-    "response with one slow mode (rms 0.3-0.9 mm against the encoder's 0.11 mm: the chambers' time constant "
-    "goes as chamber length / speed), so steps.approach_fit's extrapolation is refused. Even exact steady "
-    "velocities would miss the key in retraction: the key's middle-half mean is a transient, 1.10 (SMALL) and "
-    "1.12 (HEAVY) times the steady velocity (0.98 in extension)"))
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "K_v from the 0.4-1 s holds misses the rigs' steady K_v (key offsets; SMALL 0.395/0.398 against 0.439/0.383, "
+    "-10.0/+4.0 %; HEAVY 0.669/0.660 against 0.726/0.618, -7.8/+6.8 %): the windows' mean velocities are 84-97 % "
+    "(ext) and 100-121 % (ret) of the steady velocity, and the chambers' slow mode (linearised eigenvalue 0.14-1.3 1/s "
+    "at the steps' ends, 0.7-3.1 |v| per metre: time constant ~ chamber length / speed) decays by only 12-66 % "
+    "within a hold, so the holds do not fix the asymptote: steps.approach_fit leaves rms 0.31-0.89 mm against the encoder's 0.11 mm "
+    "and is refused; with its slow time constant scaled as 1/|v| per step it still leaves 0.31-0.97 mm and per-step "
+    "asymptotes of 0.76-1.79 times steady; fitting each step from its window with the rig's own slow eigenvalue "
+    "(an oracle) gives 0.37-1.36 times steady"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
+    # The key is the rig's steady velocity per volt (plants.key_kv: its equations solved for zero
+    # acceleration and pressure rates), what K_v means to the SLMC and the linear model. Not the
+    # thesis's middle-half mean of a full-stroke step: that is 0.98 / 1.10-1.12 times steady and still
+    # changing by 2 / 19-25 % over its window (test_midstroke_mean_is_not_steady); the rig's own step,
+    # run on a longer stroke, heads monotonically for the zero-rate velocity and is within 0.7 % of
+    # it after 35 m of a 40 m stroke (test_longer_stroke_..., test_long_stroke_...).
     _, offsets, (kv_ext, kv_ret) = _plant(name)
     report = steps.fit_steps(_step_log(name), *offsets, stroke=SPECS[name].stroke)
     assert report.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
     assert report.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
 
 
-def _steady_velocity(spec, u_valve, guess):
-    """The rig's steady velocity (m/s) at a constant valve voltage: its own equations (tests/plants.py)
-    solved for zero acceleration and zero chamber-pressure rates at mid-stroke, bristles relaxed."""
-    z, u = ca.SX.sym("z", 5), ca.SX.sym("u")
-    rhs = ca.Function("rhs", [z, u], [plants._rhs(z, u, spec)])
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_midstroke_mean_is_not_steady(name):
+    # Why the key is the zero-rate velocity and not the thesis's reading (the mean over the middle
+    # half of a full-stroke +-0.5 V step from rest): over that window the rig's velocity still
+    # changes by 2 % extending and 19-25 % retracting (an encoder read over it resolves 0.02 %),
+    # and the mean is 0.98 (extending) and 1.10-1.12 (retracting) times the steady velocity.
+    spec, (V_hi, V_low) = SPECS[name], _keys(name)[0]
+    plant = plants.ForeignPlant(spec)
+    mid = plants.midstroke_kv(plant, V_hi, V_low)
+    key = plants.key_kv(plant, V_hi, V_low)
+    assert 0.97 < mid[0] / key[0] < 0.99
+    assert 1.09 < mid[1] / key[1] < 1.14
+    for sign, level, x0, change in ((1.0, 5.0 + V_hi + 0.5, 0.05, 0.015), (-1.0, 5.0 - V_low - 0.5, 0.95, 0.15)):
+        z = plant.states(np.full(600, level), x0 * spec.stroke)
+        window = np.flatnonzero((z[:, 0] > 0.25 * spec.stroke) & (z[:, 0] < 0.75 * spec.stroke))
+        v_ss = sign * 0.5 * (key[0] if sign > 0 else key[1])
+        v = z[window, 1] / v_ss
+        # The slope of a line through n encoder readings over the window resolves step / (T sqrt(n / 12)).
+        resolution = plants.ENCODER / (len(window) * plants.DT * np.sqrt(len(window) / 12.0)) / abs(v_ss)
+        assert abs(v[0] - v[-1]) > change > 50 * resolution
 
-    def balance(w):
-        v, pA, pB = w[0], w[1] * 1e5, w[2] * 1e5
-        g = spec.F_coulomb + (spec.F_static - spec.F_coulomb) * np.exp(-((v / spec.v_stribeck) ** 2))
-        bristle = np.sign(v) * g / spec.sigma0 if spec.friction == "lugre" else 0.0
-        d = np.asarray(rhs([spec.stroke / 2, v, pA, pB, bristle], u_valve), float).ravel()
-        return [d[1] / 10.0, d[2] / 1e6, d[3] / 1e6]
 
-    w, _, ok, msg = fsolve(balance, [guess, 5.0, 4.0], full_output=True)
-    assert ok == 1, msg
-    return float(w[0])
+@functools.lru_cache(maxsize=None)
+def _long_stroke(name, stroke):
+    """The +-0.5 V steps (key offsets) on the rig stretched to ``stroke`` m (valve, friction, supply,
+    mass, load, dead volumes its own), from rest 5 % of the rig's own stroke from the end they leave:
+    {sign: (travel m, velocity / zero-rate steady velocity)} until 90 % of the stroke is travelled."""
+    spec, (V_hi, V_low) = SPECS[name], _keys(name)[0]
+    plant = plants.ForeignPlant(dataclasses.replace(spec, stroke=stroke))
+    out = {}
+    for sign, level in ((1.0, 5.0 + V_hi + 0.5), (-1.0, 5.0 - V_low - 0.5)):
+        v_ss = plants.steady_state(spec, level, sign * 0.2)[0]
+        x0 = 0.05 * spec.stroke if sign > 0 else stroke - 0.05 * spec.stroke
+        z = plant.states(np.full(int(0.9 * stroke / abs(v_ss) / plants.DT), level), x0)
+        out[sign] = (np.abs(z[:, 0] - x0), z[:, 1] / v_ss)
+    return out
 
 
 @pytest.mark.parametrize("name", sorted(SPECS))
-def test_kv_key_is_a_transient_when_retracting(name):
-    # Why the step-log K_v target is out of reach in retraction: the key (the mean velocity over the
-    # middle half of a stroke started from the rig's rest pressures) is 10-12 % above the rig's
-    # steady velocity when retracting, 2 % below it when extending.
-    spec, ((V_hi, V_low), (kv_ext, kv_ret)) = SPECS[name], _keys(name)
-    ext = kv_ext * 0.5 / _steady_velocity(spec, 5.0 + V_hi + 0.5, kv_ext * 0.5)
-    ret = kv_ret * 0.5 / _steady_velocity(spec, 5.0 - V_low - 0.5, -kv_ret * 0.5) * -1.0
-    assert 0.97 < ext < 0.99
-    assert 1.09 < ret < 1.14
+def test_longer_stroke_approaches_the_zero_rate_velocity(name):
+    # A longer stroke does not make the thesis's step steady (the slow mode's time constant grows with
+    # the chamber length), but the velocity heads monotonically for the zero-rate velocity: on a 10 m
+    # stroke, from 0.94-0.95 (ext) and 1.33-1.41 (ret) at 0.5 m of travel to 0.98 and 1.07-1.09 at 5 m.
+    for sign, (travel, ratio) in _long_stroke(name, 10.0).items():
+        marks = np.searchsorted(travel, [0.5, 1.0, 2.0, 5.0])
+        gap = sign * (1.0 - ratio[marks])  # > 0: below steady extending, above it retracting
+        assert np.all(gap > 0) and np.all(np.diff(gap) < 0)
+        assert gap[-1] < (0.025 if sign > 0 else 0.1)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_long_stroke_reaches_the_zero_rate_velocity(name):
+    # On a 40 m stroke the step's velocity after 35 m of travel is within 1 % of the zero-rate
+    # velocity (measured 0.22-0.31 % below extending, 0.47-0.67 % above retracting), still closing.
+    for sign, (travel, ratio) in _long_stroke(name, 40.0).items():
+        at = np.searchsorted(travel, [20.0, 35.0])
+        gap = sign * (1.0 - ratio[at])
+        assert 0 < gap[1] < gap[0] and gap[1] < 0.01
 
 
 @pytest.mark.parametrize("name", sorted(SPECS))
