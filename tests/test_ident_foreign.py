@@ -110,7 +110,8 @@ def test_step_log_gives_every_step(name):
     "within a hold, so the holds do not fix the asymptote: steps.approach_fit leaves rms 0.31-0.89 mm against the encoder's 0.11 mm "
     "and is refused; with its slow time constant scaled as 1/|v| per step it still leaves 0.31-0.97 mm and per-step "
     "asymptotes of 0.76-1.79 times steady; fitting each step from its window with the rig's own slow eigenvalue "
-    "(an oracle) gives 0.37-1.36 times steady"))
+    "(an oracle) gives 0.37-1.36 times steady; even the noise-free true velocity, a free exponential fitted over each "
+    "hold's second half, extrapolates to 0.84-0.97 (ext) and 0.97-1.20 (ret) times steady, or diverges (4 of 19 steps)"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
     # The key is the rig's steady velocity per volt (plants.key_kv: its equations solved for zero
