@@ -251,3 +251,49 @@ def test_single_ramp_error_needs_a_line():
     y = 0.3 + 0.05 * np.clip(t - 0.5, 0, None)
     report = openloop.fit_ramps(Log(t=t, u_valve=u[:, None], x=y[:, None]))
     assert report.estimates["V_hi"] == pytest.approx(1.0) and np.isnan(report.std["V_hi"])
+
+
+def _hand_ramp(du, v):
+    """A log of one up ramp from 5 V through openings ``du`` (V, one per sample) whose first
+    difference (the mean velocity of a 10 ms window) is ``v`` (m/s; the last one unused)."""
+    y = 0.3 + 0.01 * np.concatenate([[0.0], np.cumsum(v[:-1])])
+    u, y = np.r_[5.0, 5.0 + du, 5.0], np.r_[y[0], y, y[-1]]
+    return Log(t=np.arange(len(u)) * 0.01, u_valve=u[:, None], x=y[:, None], source="hand")
+
+
+def _line(du):
+    """0.1 m/s per V through 2.55 cm/s at 0.5 V (0 below 0.245 V): 2.5 cm/s is crossed at 0.5 V."""
+    return np.maximum(0.0, 0.0255 + 0.1 * (du - 0.5))
+
+
+def test_single_ramp_error_from_the_samples_around_the_crossing():
+    # Openings 0.41 ... 0.50 V are the 6 samples within (0.5 - 0.1, 0.5 + 0.02] V (the others are
+    # 0.01 V or more outside). On them the velocity is the line plus eps (1, -1, -1, 1, 0, 0), which
+    # is orthogonal to 1 and to the opening (-9 + 7 + 5 - 3 = 0): the least-squares line is the line
+    # itself and the residuals are exactly that, so the error is eps sqrt(4/6) / (0.1 m/s per V).
+    below, near, above = 0.01 * np.arange(1, 39), np.array([0.41, 0.43, 0.45, 0.47, 0.49, 0.50]), np.array([0.53, 0.56, 0.59])
+    eps = 1e-4 * np.array([1.0, -1.0, -1.0, 1.0, 0.0, 0.0])
+    du = np.r_[below, near, above]
+    log = _hand_ramp(du, _line(du) + np.r_[np.zeros(38), eps, np.zeros(3)])
+    # The 10 ms window (a caller's, not the default 0.5 s) reads the velocities as written.
+    (ramp,) = openloop.fit_ramps(log, window=0.01).extra["ramps"]
+    assert ramp["offset_V"] == pytest.approx(0.5, abs=1e-12)
+    assert ramp["offset_std_V"] == pytest.approx(1e-4 * np.sqrt(4 / 6) / 0.1, rel=1e-6)
+    # Without the 0.41 V sample (0.39 V instead, outside) 5 samples are left: no line, NaN.
+    du = np.r_[below, 0.39, near[1:], above]
+    log = _hand_ramp(du, _line(du) + np.r_[np.zeros(39), eps[1:], np.zeros(3)])
+    (ramp,) = openloop.fit_ramps(log, window=0.01).extra["ramps"]
+    assert ramp["offset_V"] == pytest.approx(0.5, abs=1e-12) and np.isnan(ramp["offset_std_V"])
+
+
+def test_line_falling_through_the_crossing_has_no_error():
+    # Just under 2.5 cm/s up to 0.49 V, 2.6 cm/s at 0.50 V, then stopped at 0.505-0.515 V: the
+    # line through the 9 samples around the crossing falls (slope -0.22 m/s per V), so the
+    # single-ramp error, and with it the direction's, is unbounded.
+    below, above = 0.01 * np.arange(1, 39), np.array([0.53, 0.56, 0.59])
+    near = np.array([0.41, 0.43, 0.45, 0.47, 0.49, 0.50, 0.505, 0.51, 0.515])
+    v = np.r_[_line(below), np.full(5, 0.0249), 0.026, np.zeros(3), _line(above)]
+    assert np.polyfit(near, v[38:47], 1)[0] < 0
+    report = openloop.fit_ramps(_hand_ramp(np.r_[below, near, above], v), window=0.01)
+    assert report.extra["ramps"][0]["offset_V"] == pytest.approx(0.5, abs=1e-12)
+    assert report.extra["ramps"][0]["offset_std_V"] == np.inf and report.std["V_hi"] == np.inf

@@ -109,9 +109,10 @@ def fit_ramps(log: Log, threshold: float = OFFSET_VELOCITY, window: float = 0.5)
     reported in ``extra["ramps"]``; the estimate per direction is the mean over its ramps.
     Uncertainty: the stick-slip cycles make the mean velocity scatter about a straight line
     through the crossing (the samples from 0.1 V below the crossing to 0.02 V above it); that
-    scatter divided by the line's slope (m/(V s)) is one ramp's standard error in volts. With
-    several ramps in a direction the standard error is the larger of the ramps' spread over
-    sqrt(n) and the mean single-ramp error over sqrt(n).
+    scatter divided by the line's slope (m/(V s)) is one ramp's standard error in volts: NaN
+    with 5 samples or fewer there (no line), inf for a line that falls through the crossing.
+    With several ramps in a direction the standard error is the larger of the ramps' spread
+    over sqrt(n) and the mean single-ramp error over sqrt(n); NaN when neither is known.
     """
     u_valve, y = log.u_valve[:, 0], log.x[:, 0]
     per_ramp, warnings = [], []
@@ -149,7 +150,7 @@ def fit_ramps(log: Log, threshold: float = OFFSET_VELOCITY, window: float = 0.5)
         n = len(rows)
         estimates[name] = float(values.mean())
         spread = float(values.std(ddof=1)) if n > 1 else float("nan")
-        mean_single = float(np.nanmean(single)) if np.isfinite(single).any() else float("nan")
+        mean_single = float(np.nanmean(single)) if not np.isnan(single).all() else float("nan")
         stds[name] = float(np.fmax(spread, mean_single) / np.sqrt(n))  # NaN only when neither is known
     return FitReport(method="ramp", estimates=estimates, std=stds, warnings=warnings, extra={"ramps": per_ramp})
 
