@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 from msplab.identification import load, realdata
 from msplab.identification.logs import Log, LogError
@@ -21,9 +22,11 @@ DATA = Path("/work/shared/data")
 
 
 def record(seed=0, noise=0.5, Fc_pos=12.0, Fc_neg=12.0, n=16, dwell=0.6, move=1.2, dt=0.01, directions=(1.0, -1.0), **truth):
-    """(t s, x m, force N) of n strokes alternating in ``directions`` (``truth`` overrides TRUTH)."""
+    """(t s, x m, force N) of n strokes alternating in ``directions`` (``truth`` overrides TRUTH;
+    ``F_static`` may be one breakaway force per stop)."""
     p = {**TRUTH, **truth}
-    M, beta, Fs, off = p["mass"], p["viscous"], p["F_static"], p["offset"]
+    M, beta, off = p["mass"], p["viscous"], p["offset"]
+    Fs = np.broadcast_to(p["F_static"], (n,))
     rng = np.random.default_rng(seed)
     xs, fs, x0 = [], [], 0.3
     for k in range(n):
@@ -31,7 +34,7 @@ def record(seed=0, noise=0.5, Fc_pos=12.0, Fc_neg=12.0, n=16, dwell=0.6, move=1.
         td = np.arange(int(round(dwell / dt))) * dt
         if dwell > 0:
             xs.append(np.full(len(td), x0))
-            fs.append(off + sign * Fs * td / td[-1])
+            fs.append(off + sign * Fs[k] * td / td[-1])
         tm = np.arange(int(round(move / dt))) * dt
         w = np.pi / move
         v = sign * 0.05 * w * np.sin(w * tm)
@@ -243,6 +246,8 @@ def test_breakaway_intervals_by_hand():
     peaks = load._breakaway(v, force, 1.0, 0.5, 0.01)
     # Runs: 0-5 (start: out), 7-10 (4 samples: out), 13-17 (5: in, peak |17 - 1|), 20-25 (end: out).
     np.testing.assert_array_equal(peaks, [16.0])
+    # A run from the second sample (1-5) follows motion at the first: it counts.
+    assert load._breakaway(np.r_[1.0, v[1:]], force, 1.0, 0.5, 0.01).tolist() == [4.0, 16.0]
     assert load._breakaway(v, force, 1.0, 0.51, 0.01).tolist() == [99.0]  # 0.5 < 0.51: sample 12 joins
     assert load._breakaway(v, -np.arange(len(v), dtype=float), 30.0, 0.5, 0.01).tolist() == [30.0 + 17.0]
 
@@ -357,6 +362,12 @@ def test_small_values_are_not_held_off_zero():
     report = load.fit_load(t, x, f)
     for name, truth in (("mass", 0.5), ("viscous", 0.5), ("F_coulomb", 0.5)):
         assert abs(report.estimates[name] - truth) < 4 * report.std[name], name
+    # Viscous friction under 1 N s/m with a known offset: noise-free and without Coulomb friction or
+    # stops the model is exact, so the fit is the constructor's to the central differences' error
+    # ((w dt)^2 / 6 = 1.1e-4 on the velocity, twice that on the acceleration).
+    exact = load.fit_load(*record(noise=0.0, Fc_pos=0.0, Fc_neg=0.0, viscous=0.3, dwell=0.0), offset=4.0)
+    assert exact.estimates["viscous"] == pytest.approx(0.3, rel=2e-3)
+    assert exact.estimates["mass"] == pytest.approx(3.0, rel=1e-3)
     known = load.fit_load(*record(noise=0.05, Fc_pos=0.6, Fc_neg=0.4, mass=0.5, viscous=0.5, offset=0.2), offset=0.2)
     assert abs(known.estimates["F_coulomb_neg"] - 0.4) < 4 * known.std["F_coulomb_neg"]
     assert abs(known.estimates["F_coulomb_pos"] - 0.6) < 4 * known.std["F_coulomb_pos"]
@@ -397,3 +408,69 @@ def test_butterworth_order_four():
     t2 = np.arange(500) / 128.0
     with pytest.raises(ValueError, match=r"must be in \(0, 64\) Hz"):
         load.derivatives(t2, t2, t2, cutoff=64.0)
+
+
+def _sine(n, period, seed=0):
+    """(t s, x m, force N): n samples at 1/128 s of a 3 cm sine of ``period`` samples whose velocity
+    changes sign between samples 63 and 64 (|v| >= 4.7 cm/s at every sample), force
+    M a + beta v + offset + 0.05 N noise. At a 6 Hz cut-off the filter guard is 3 / (6 Hz / 128 Hz)
+    = 64 samples exactly, so the fit rows are samples 64 to n - 65 (less the validation tail),
+    moving forward in 64 ... 64 + period / 2 - 1, backward in the next half period, and so on."""
+    dt, k = 1.0 / 128.0, np.arange(n)
+    phase, w = 2 * np.pi * (k - 63.5) / period, 2 * np.pi / (period * dt)
+    x, v, a = 0.3 - 0.03 * np.cos(phase), 0.03 * w * np.sin(phase), 0.03 * w**2 * np.cos(phase)
+    force = TRUTH["mass"] * a + TRUTH["viscous"] * v + TRUTH["offset"]
+    return k * dt, x, force + np.random.default_rng(seed).normal(0, 0.05, n)
+
+
+def test_fit_and_validation_rows_at_the_split():
+    # 250 samples, guard 64: rows 64-185. A third of 0.66 keeps round(250 x 0.66) = 165 rows
+    # for the fit: 64-164, 101 samples; the validation tail is 165-185, 21 samples (> 20: judged).
+    report = load.fit_load(*_sine(250, 40), cutoff=6.0, validation_fraction=0.34)
+    assert report.extra["samples_fit"] == 101 and report.fit_percent_validation > 95
+    # 0.336 moves the split to 166: 102 fit samples, a 20-sample tail, too short to judge.
+    report = load.fit_load(*_sine(250, 40), cutoff=6.0, validation_fraction=0.336)
+    assert report.extra["samples_fit"] == 102 and report.fit_percent_validation is None
+
+
+def test_sample_minimums_at_their_counts():
+    # No validation tail: the fit rows are 64 to n - 65. 178 samples: 50 rows, the minimum; with a
+    # 40-sample period 20 of them (84-103) move backward, the direction's minimum: no warning.
+    report = load.fit_load(*_sine(178, 40), cutoff=6.0, validation_fraction=0.0)
+    assert report.extra["samples_fit"] == 50
+    assert not any("poorly identified" in w for w in report.warnings)
+    with pytest.raises(LogError, match="log: only 49 samples move faster than 0.01 m/s: need 50"):
+        load.fit_load(*_sine(177, 40), cutoff=6.0, validation_fraction=0.0)
+    # A 38-sample period: 19 backward (83-101), 31 forward.
+    report = load.fit_load(*_sine(178, 38), cutoff=6.0, validation_fraction=0.0)
+    assert [w for w in report.warnings if "poorly identified" in w] == [
+        "19 samples move in the negative direction: Coulomb friction poorly identified"]
+
+
+def test_static_force_standard_error_is_that_of_a_median():
+    # Breakaway forces drawn from a Gaussian (20 N, 2 N) per stop: the median of n samples of a
+    # Gaussian has the standard error sqrt(n) se = 1 / (2 pdf(0)) sigma = sqrt(pi / 2) sigma
+    # (asymptotically), with sigma estimated by the peaks' own spread.
+    drawn = 20.0 + 2.0 * np.random.default_rng(5).standard_normal(16)
+    t, x, f = record(F_static=drawn)
+    report = load.fit_load(t, x, f)
+    _, dt, _, v, _, ff = load.derivatives(t, x, f, 5.0)
+    peaks = load._breakaway(v[60:-60], ff[60:-60], report.estimates["offset"], 0.002, dt)
+    peaks = peaks[peaks > report.estimates["F_coulomb"]]
+    assert len(peaks) == report.extra["breakaway_events"] == 15
+    assert report.estimates["F_static"] == np.median(peaks)
+    # 1.2533 is sqrt(pi / 2) to its 5 digits.
+    expected = 1.0 / (2.0 * norm.pdf(0.0)) * np.std(peaks) / np.sqrt(15)
+    assert report.std["F_static"] == pytest.approx(expected, rel=1e-4)
+
+
+def test_emps_moving_piston_slows_against_coulomb_only():
+    # Fc dt / M = 0.05 m/s, Fs dt / M = 0.15 m/s. k = 0 (reference 0.25 m): u = 3 V, drive 5.5 N,
+    # v_free 0.275 > 0.15: breaks away, v = 0.225, q1 = 0.0225. k = 1 (reference 0): qdot =
+    # 0.01125 / 0.1, u = -0.27 - 0.45 = -0.72 V, drive -1.94 N, v_free = 0.225 + 0.1 (-1.94 -
+    # 0.225) / 2 = 0.11675: under the static limit but moving, so only Coulomb's 0.05 is taken.
+    est = {"mass": 2.0, "viscous": 1.0, "F_coulomb": 1.0, "F_static": 3.0, "offset": 0.5}
+    data = _Emps.data(np.r_[0.25, 0.0, 0.0, 0.0])
+    q, vir = load.simulate_emps(data, est)
+    np.testing.assert_allclose(q[:3], [0.0, 0.0225, 0.0225 + 0.1 * (0.11675 - 0.05)], atol=1e-12)
+    np.testing.assert_allclose(vir[:2], [3.0, -0.72], atol=1e-12)
