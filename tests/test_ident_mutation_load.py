@@ -87,6 +87,13 @@ def test_known_offset_splits_coulomb_by_direction():
     free = load.fit_load(*record(Fc_pos=14.0, Fc_neg=10.0))
     assert abs(free.estimates["F_coulomb"] - 12.0) < 4 * free.std["F_coulomb"]
     assert abs(free.estimates["offset"] - 6.0) < 4 * free.std["offset"]
+    # [v > 0] and -[v < 0] span what sgn(v) and 1 span: the known-offset fit predicts the same
+    # force (its offset included), so its fit, validation and residuals are the free fit's, and
+    # the residuals of either least squares with a constant in its span have mean 0.
+    assert report.fit_percent == pytest.approx(free.fit_percent, rel=1e-9)
+    assert report.fit_percent_validation == pytest.approx(free.fit_percent_validation, rel=1e-9)
+    assert report.residuals["std"] == pytest.approx(free.residuals["std"], rel=1e-9)
+    assert abs(report.residuals["mean"]) < 1e-9 and abs(free.residuals["mean"]) < 1e-9
 
 
 def test_held_out_tail_and_its_size():

@@ -149,23 +149,23 @@ def fit_load(
     if offset is None:
         names = ["mass", "viscous", "F_coulomb", "offset"]
         columns = [a, v, np.sign(v), np.ones_like(v)]
-        target = ff
+        known = 0.0
         lb, ub = [1e-6, 0.0, 0.0, -np.inf], [np.inf] * 4
     else:
         names = ["mass", "viscous", "F_coulomb_pos", "F_coulomb_neg"]
         columns = [a, v, pos, -neg]
-        target = ff - offset
+        known = float(offset)
         lb, ub = [1e-6, 0.0, 0.0, 0.0], [np.inf] * 4
     A = np.column_stack(columns)
     # Scale the columns so IPOPT sees unit-size unknowns.
     scale = np.maximum(np.abs(A[fit_rows]).max(axis=0), 1e-12)
     As = A / scale
     theta = ca.MX.sym("theta", len(names))
-    r = ca.mtimes(ca.DM(As[fit_rows]), theta) - ca.DM(target[fit_rows])
+    r = ca.mtimes(ca.DM(As[fit_rows]), theta) - ca.DM(ff[fit_rows] - known)
     sol = least_squares(ca.Function("residual", [theta], [r]), np.zeros(len(names)), np.array(lb) * scale, np.array(ub) * scale)
     est = sol.theta / scale
     std = sol.std / scale
-    pred = A @ est
+    pred = A @ est + known  # the force predicted with the offset, fitted (a column) or known
     estimates = dict(zip(names, map(float, est)))
     stds = dict(zip(names, map(float, std)))
     if offset is not None:
