@@ -180,12 +180,19 @@ def check(module: str, names: list[str], pytest_args: list[str]) -> int:
     Returns
     -------
     int
-        0 if every named mutant is killed, 1 if one survives or the unmutated copy fails.
+        0 if every named mutant is killed, 1 if one survives or the unmutated copy fails, 2 if
+        a name is not a mutant of the last run (nothing is run).
     """
     where = rundir(module)
     if not (where / "mutants" / "src").is_dir():
         print(f"mutate: {module} was never run (no {where / 'mutants'})", file=sys.stderr)
         return 1
+    known = {key for meta in (where / "mutants").rglob("*.meta") for key in json.loads(meta.read_text())["exit_code_by_key"]}
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        print(f"mutate: not mutants of {module}'s last run: {', '.join(unknown)} (names are in full, "
+              f"as `mutmut results` prints them, e.g. {min(known, default='none')})", file=sys.stderr)
+        return 2
     env = {**os.environ, "MPLBACKEND": "Agg", "MSPLAB_CACHE": str(where / "casadi-cache"),
            "PYTHONPATH": str(where / "mutants" / "src")}
     command = ["nice", "-n", "15", sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
