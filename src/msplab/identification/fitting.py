@@ -225,6 +225,16 @@ STALL_VIOLATION = 1e-3
 """Largest model-constraint violation (scaled states: mm, mm/s, mbar) a stalled stop allows."""
 STALLED = "Stalled_Objective_Converged"
 """Status of a fit stopped by :class:`_Stall`."""
+CYCLE_WINDOW = 20
+"""Iterations over which a cycling Gauss-Newton run is judged (see :class:`_Stall`)."""
+CYCLE_SPREAD = 0.01
+"""Relative spread of the objective over :data:`CYCLE_WINDOW` iterations under which a
+Gauss-Newton run whose constraints never held to :data:`STALL_VIOLATION` in that window counts
+as cycling (on the far twin of ``benchmarks/bench_identification.py`` 0.1-0.3 % from
+iteration 20 on; a run still converging, the LuGre rig's there, moves 6-40 %)."""
+CYCLING = "Gauss_Newton_Cycling"
+"""Status of a Gauss-Newton run stopped by :class:`_Stall` as cycling (``hessian="switch"``
+then goes on with the exact Hessian; never a final status)."""
 OVER_BUDGET = "Time_Budget_Exceeded"
 """Status of a fit stopped by its time budget (:class:`_Stall`)."""
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", STALLED)
@@ -252,13 +262,17 @@ class _Stall(ca.Callback):
     constraint violation of 1e-4 (scaled units), never reaching its KKT tolerance (seen on
     30 s logs: 300 iterations, 240 s, for an answer reached in 15). It stops when the
     objective spread less than :data:`STALL_CHI2` over :data:`STALL_WINDOW` iterations and
-    the constraints hold to :data:`STALL_VIOLATION`.
+    the constraints hold to :data:`STALL_VIOLATION`. With ``cycle`` it also stops (``cycling``)
+    when the objective spread less than :data:`CYCLE_SPREAD` of its size over
+    :data:`CYCLE_WINDOW` iterations while the constraints never held to
+    :data:`STALL_VIOLATION` in them: the Gauss-Newton steps overshooting the corners.
     """
 
-    def __init__(self, nx: int, ng: int, budget: float = float("inf")):
+    def __init__(self, nx: int, ng: int, budget: float = float("inf"), cycle: bool = False):
         ca.Callback.__init__(self)
-        self.nx, self.ng, self.objective, self.stalled = nx, ng, [], False
+        self.nx, self.ng, self.objective, self.violation, self.stalled = nx, ng, [], [], False
         self.budget, self.start, self.over_budget = budget, time.perf_counter(), False
+        self.cycle, self.cycling = cycle, False
         self.construct("stall", {})
 
     def get_n_in(self):
@@ -282,34 +296,49 @@ class _Stall(ca.Callback):
         self.objective.append(float(arg[1]))
         h = self.objective
         violation = float(np.max(np.abs(np.asarray(arg[2])))) if self.ng else 0.0
+        self.violation.append(violation)
         if len(h) > STALL_WINDOW and violation < STALL_VIOLATION:
             recent = h[-STALL_WINDOW:]
             self.stalled = max(recent) - min(recent) < STALL_CHI2
+        if self.cycle and len(h) >= CYCLE_WINDOW and min(self.violation[-CYCLE_WINDOW:]) >= STALL_VIOLATION:
+            recent = h[-CYCLE_WINDOW:]
+            self.cycling = max(recent) - min(recent) < CYCLE_SPREAD * max(abs(max(recent)), abs(min(recent)))
         self.over_budget = time.perf_counter() - self.start > self.budget
-        return [1 if self.stalled or self.over_budget else 0]
+        return [1 if self.stalled or self.cycling or self.over_budget else 0]
 
 
-def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = float("inf")):
-    """IPOPT on ``min 1/2 ||R(w)||^2 s.t. g(w) = 0``, bounds on w, with the Gauss-Newton Hessian.
+HESSIANS = ("gauss-newton", "exact", "switch")
+"""Lagrangian Hessians of :func:`shooting_fit`: Gauss-Newton, exact, or Gauss-Newton until it
+converges or cycles (:data:`CYCLING`), then exact from its last iterate (see :func:`_ipopt`)."""
 
-    The Lagrangian Hessian is replaced by ``lam_f J_R^T J_R`` (constrained Gauss-Newton, as in
-    Bock's multiple shooting): positive semidefinite, so IPOPT needs no inertia corrections,
-    and for the small residuals of a good fit it converges nearly as fast as Newton. A fit
-    whose objective stalls stops early with status :data:`STALLED` (:class:`_Stall`); one
-    that runs past ``budget`` (s of wall time) stops with the iterate it has and status
-    :data:`OVER_BUDGET`.
+
+def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = float("inf"), hessian: str = "gauss-newton", cycle: bool = False):
+    """IPOPT on ``min 1/2 ||R(w)||^2 s.t. g(w) = 0``, bounds on w.
+
+    ``hessian``: ``"gauss-newton"`` replaces the Lagrangian Hessian by ``lam_f J_R^T J_R``
+    (constrained Gauss-Newton, as in Bock's multiple shooting): positive semidefinite, so IPOPT
+    needs no inertia corrections, and where the model's constraints are smooth or their
+    multipliers small (a fit to its noise) it converges nearly as fast as Newton. It drops
+    ``sum_i lam_g,i grad^2 g_i``, which is not small where the constraints bend sharply and the
+    multipliers are large (a stick-slip corner under a fit that misses the data): there its
+    steps overshoot the corner every iteration (:mod:`msplab.identification.nonlinear`).
+    ``"exact"`` is CasADi's exact Hessian of the Lagrangian (IPOPT regularises its inertia).
+    A fit whose objective stalls stops early with status :data:`STALLED` (:class:`_Stall`); with
+    ``cycle``, one that cycles with status :data:`CYCLING`; one that runs past ``budget`` (s of
+    wall time) stops with the iterate it has and status :data:`OVER_BUDGET`.
     """
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
-    J = ca.jacobian(R, w)
-    hess = ca.Function(
-        "gauss_newton", [w, ca.MX.sym("p", 0), lam_f, lam_g], [lam_f * ca.triu(ca.mtimes(J.T, J))],
-        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"],
-    )
     options = {
         "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
-        "ipopt.tol": tol, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "hess_lag": hess,
+        "ipopt.tol": tol, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0,
     }
-    stall = _Stall(w.shape[0], g.shape[0], budget)
+    if hessian == "gauss-newton":
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+        J = ca.jacobian(R, w)
+        options["hess_lag"] = ca.Function(
+            "gauss_newton", [w, ca.MX.sym("p", 0), lam_f, lam_g], [lam_f * ca.triu(ca.mtimes(J.T, J))],
+            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"],
+        )
+    stall = _Stall(w.shape[0], g.shape[0], budget, cycle)
     options["iteration_callback"] = stall
     solver = ca.nlpsol("fit", "ipopt", {"x": w, "f": 0.5 * ca.sumsqr(R), "g": g}, options)
     start = time.perf_counter()
@@ -317,7 +346,10 @@ def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = flo
     sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
     elapsed = time.perf_counter() - start
     stats = solver.stats()
-    status = STALLED if stall.stalled else OVER_BUDGET if stall.over_budget else stats.get("return_status", "")
+    status = (
+        STALLED if stall.stalled else CYCLING if stall.cycling else OVER_BUDGET if stall.over_budget
+        else stats.get("return_status", "")
+    )
     return np.asarray(sol["x"], float).ravel(), int(stats.get("iter_count", 0)), elapsed, status
 
 
@@ -341,6 +373,9 @@ class Solution:
         Wall time of the solver, s.
     status : str
         IPOPT's return status.
+    switched : int
+        Gauss-Newton iterations before the exact Hessian took over (``hessian="switch"``;
+        0 when it did not).
     """
 
     theta: np.ndarray
@@ -350,6 +385,7 @@ class Solution:
     iterations: int
     solve_time: float
     status: str
+    switched: int = 0
 
     @property
     def std(self) -> np.ndarray:
@@ -388,6 +424,7 @@ def shooting_fit(
     covariance: bool = True,
     fixed: np.ndarray | None = None,
     budget: float = float("inf"),
+    hessian: str = "gauss-newton",
 ) -> Solution:
     """Output-error fit by multiple shooting (see the module docstring).
 
@@ -417,7 +454,12 @@ def shooting_fit(
         Parameters held at ``theta0`` (not estimated; their covariance entries are NaN).
     budget : float
         Wall-time budget of the solver, s (status :data:`OVER_BUDGET` when it runs out).
+    hessian : str
+        IPOPT's Lagrangian Hessian, one of :data:`HESSIANS` (see :func:`_ipopt`); with
+        ``"switch"`` the two runs share ``max_iter`` and ``budget``.
     """
+    if hessian not in HESSIANS:
+        raise ValueError(f"shooting_fit: hessian = {hessian!r}; allowed {', '.join(map(repr, HESSIANS))}")
     nz, K = z_guess.shape[0], u.shape[1]
     theta0 = np.asarray(theta0, float)
     fixed = np.zeros(len(theta0), bool) if fixed is None else np.asarray(fixed, bool)
@@ -440,7 +482,13 @@ def shooting_fit(
     w0 = np.concatenate([theta0[free], z_guess.ravel(order="F")])
     lbw = np.concatenate([lb_t, np.tile(z_bounds[0], K + 1)])
     ubw = np.concatenate([ub_t, np.tile(z_bounds[1], K + 1)])
-    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol, budget)
+    first = "gauss-newton" if hessian == "switch" else hessian
+    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol, budget, first, hessian == "switch")
+    switched = 0
+    if status == CYCLING:
+        switched = iters
+        wsol, more, extra, status = _ipopt(w, R, G, wsol, lbw, ubw, max_iter - iters, tol, budget - elapsed, "exact")
+        iters, elapsed = iters + more, elapsed + extra
     theta = theta0.copy()
     z, theta[free] = wsol[n:].reshape(nz, K + 1, order="F"), wsol[:n]
     node0 = np.arange(n + nz)
@@ -449,7 +497,7 @@ def shooting_fit(
     kept = np.concatenate([free, len(theta0) + np.arange(nz)])  # covariance rows of (theta, z_0)
     cov_all = np.full((n_all, n_all), np.nan)
     if not covariance:
-        return Solution(theta, z, cov_all, np.array([]), iters, elapsed, status)
+        return Solution(theta, z, cov_all, np.array([]), iters, elapsed, status, switched)
 
     # Gauss-Newton covariance of p = (theta, z_0); every other variable follows from them
     # through the constraints (implicit-function theorem).
@@ -461,7 +509,7 @@ def shooting_fit(
     measured = mask.ravel(order="F")
     rv = np.asarray(Rv, float).ravel()[measured]
     cov_all[np.ix_(kept, kept)] = _covariance(J[measured], rv, int(measured.sum()))
-    return Solution(theta, z, cov_all, rv, iters, elapsed, status)
+    return Solution(theta, z, cov_all, rv, iters, elapsed, status, switched)
 
 
 def simulate_steps(step: ca.Function, z0: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:

@@ -11,7 +11,8 @@ Discretisation: the twin's own scheme (:func:`msplab.twin.actuator_step`: implic
 parameters symbolic. Multiple shooting is lifted to every step: each step's state is a
 decision variable and the implicit-Euler residual of each step is an equality constraint, an
 SX expression (no rootfinder inside the NLP; measurements sit on every ``substeps``-th node).
-IPOPT runs with the constrained Gauss-Newton Hessian. A 15 s window at 2 substeps is 3000
+IPOPT runs with the constrained Gauss-Newton Hessian until that converges or cycles, then with
+the exact Hessian (below). A 15 s window at 2 substeps is 3000
 steps, 12,000 states; an iteration costs about a third of the one-node-per-sample form with
 the steps solved by a rootfinder inside each interval, which this replaced (2.9 s against
 17 s of process time on the 9 s twin log of ``tests/test_ident_fits.py``).
@@ -25,13 +26,36 @@ has no true sticking: under the sub-static forces that hold the piston still bet
 random levels it creeps, and over a minute the creep biases C_v and the friction against data
 that stick. The step matters for friction: the Moreau law's sticking impulse M v / h scales
 with h, so the model must step as the data's source does (h = 5 ms biased F_coulomb by +20 %
-to +56 % on a twin log made at 2 ms). Longer windows are harder: over the 15 s window of a
-60 s log IPOPT can cycle (objective within 0.3 %, constraint violation 1e-2) until its
-budget, which the report then says. That is not the clamp's corner alone: a homotopy that
-solves with the clamp rounded over 5 N (or 10 N, then 2 N) and warm-starts the 0.5 N fit from
-it was measured on the heavy Stribeck rig of ``tests/plants.py`` (15 s window) and its wide
-stages stop at 300 iterations too (supply 9.35 bar either way, against 8.5), so it is not
-kept. There the model does not describe the log to its noise (position residuals 1.8 mm RMS
+to +56 % on a twin log made at 2 ms).
+
+Why the fit ran to its limits, and the Hessian (the 15 s window of the 60 s logs of
+``benchmarks/bench_identification.py``, 2 substeps): with the Gauss-Newton Hessian alone, on
+the far twin IPOPT holds the objective within 0.3 % from iteration 20 on while its constraint
+violation stays at 1e-3 to 1e-1, all of it in the velocity of a few steps at stick/slip
+corners (8 steps over 1e-3 m/s after 60 iterations, the largest 0.054 m/s), until its limit.
+Gauss-Newton drops the constraints' curvature weighted by their multipliers; at the rounded
+clamp's corner that curvature is of order 1/``rounding``, and the multipliers are large where
+the model misses the data (1/2 chi^2 = 8.3e4 over 4,500 residuals there), so every step
+overshoots a corner. The exact Hessian converges there (70 iterations from the data's start,
+``Solve_Succeeded``), but on the LuGre rig (position only) it starts with an inertia
+regularisation of 1e7-1e8 and crawls (3 iterations in 60 s of process time), where
+Gauss-Newton converges. So :data:`HESSIAN` is ``"switch"``: Gauss-Newton until it converges
+or cycles (:data:`~msplab.identification.fitting.CYCLING`), then exact from its last iterate.
+Far twin: 37 + 22 iterations, 22 s of process time, ``Solve_Succeeded``, the estimates of the
+exact run from the start to 6 digits (before: 835 iterations to the 120 s budget); LuGre rig:
+91 Gauss-Newton iterations, 14 s, ``Solve_Succeeded``, validation 91.1 %, supply 5.11 bar
+against 5.0 (before: 819 iterations, ``Error_In_Step_Computation``). :data:`TOL` is 1e-4 on
+IPOPT's scaled KKT error, not 1e-8: on the LuGre rig Gauss-Newton reaches a KKT point at
+iteration 91 (scaled error 2.1e-5, objective constant to 8 digits over its last 6 iterations),
+and with a tolerance of 1e-5 or 1e-8 it does not stop there but steps off into points that
+violate the model (objective 1.3e3 to 6e3 at violations of 2e-3 to 3e-2, with restoration
+phases) until its limit; on the far twin
+the estimates at 1e-4 are those at 1e-8 to 6 significant digits and the objective to 5e-7
+(one standard error moves it by 1/2). A homotopy that solves with the clamp rounded over 5 N
+(or 10 N, then 2 N) and warm-starts the 0.5 N fit from it was measured before the switch, on
+the heavy Stribeck rig of ``tests/plants.py``: its wide stages stopped at 300 iterations too
+(supply 9.35 bar either way, against 8.5), so it is not kept.
+There the model does not describe the log to its noise (position residuals 1.8 mm RMS
 against the encoder's 0.11 mm, lag-1 autocorrelation 0.99: another valve law, ISO 6358,
 and another friction law than the model's), and the Gauss-Newton standard errors, which
 assume white residuals, are far too small (P_supply 9.34 +- 0.05 bar against 8.5);
@@ -88,6 +112,11 @@ ROUNDING = 0.5
 CORRELATED = 3.0
 """Factor by which white-residual standard errors understate the uncertainty (AR(1) residuals,
 ``sqrt((1 + rho) / (1 - rho))``) above which the report warns that the model misses the log."""
+HESSIAN = "switch"
+"""IPOPT's Lagrangian Hessian in the fit (:data:`~msplab.identification.fitting.HESSIANS`): Gauss-Newton,
+then exact once Gauss-Newton cycles (module docstring)."""
+TOL = 1e-4
+"""IPOPT's tolerance on its scaled KKT error (module docstring)."""
 START_FACTORS = (1.0, 0.7, 1.4)
 """Multi-start: the factors on C_v and the friction forces of each start, in order (``starts``)."""
 _Z_SCALE = np.array([1.0, 1.0, 1.0e5, 1.0e5])
@@ -289,10 +318,13 @@ def fit_nonlinear(
             break
         trial = shooting_fit(
             step, inputs(0, n_fit - 1), Y_nodes, outputs, sigma, start, (lb, ub), z_guess, z_bounds,
-            max_iter=max_iter, budget=left,
+            max_iter=max_iter, tol=TOL, budget=left, hessian=HESSIAN,
         )
         objective = 0.5 * float(np.dot(trial.residual, trial.residual)) if trial.residual.size else np.inf
-        tried.append({"start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations})
+        tried.append({
+            "start_factor": factor, "objective": objective, "status": trial.status, "iterations": trial.iterations,
+            "gauss_newton_iterations_before_exact": trial.switched,
+        })
         rank = (trial.status not in CONVERGED, objective)
         if sol is None or rank < best_rank:
             sol, best_rank = trial, rank
