@@ -97,7 +97,8 @@ def test_an_unknown_hessian_is_refused_by_name():
 
 def test_a_cycling_run_goes_on_with_the_exact_hessian_from_its_iterate(monkeypatch):
     # Scripted solver runs: Gauss-Newton cycles after 7 iterations and 2 s, then the exact run
-    # converges in 3 iterations and 1 s; the two share max_iter and the budget.
+    # converges in 3 iterations and 1 s; the two share max_iter and the budget, and the
+    # reported solver time is the two runs' own.
     calls = []
     real = fitting._ipopt
 
@@ -111,8 +112,9 @@ def test_a_cycling_run_goes_on_with_the_exact_hessian_from_its_iterate(monkeypat
     monkeypatch.setattr(fitting, "_ipopt", scripted)
     args, _ = _linear_problem()
     sol = fitting.shooting_fit(*args, hessian="switch", max_iter=50, tol=1e-5, budget=10.0, covariance=False)
-    assert [(c["hessian"], c["cycle"], c["max_iter"], c["budget"]) for c in calls] == [
-        ("gauss-newton", True, 50, 10.0), ("exact", False, 43, 8.0)]
+    assert [(c["hessian"], c["cycle"], c["max_iter"]) for c in calls] == [("gauss-newton", True, 50), ("exact", False, 43)]
+    # The budget is wall time from the call (the problem's construction included), shared.
+    assert 0 < calls[1]["budget"] <= calls[0]["budget"] < 10.0
     assert [c["tol"] for c in calls] == [1e-5, 1e-5]
     np.testing.assert_array_equal(calls[1]["w0"], calls[0]["w0"] + 1.0)
     assert (sol.status, sol.iterations, sol.solve_time, sol.switched) == ("Solve_Succeeded", 10, 3.0, 7)

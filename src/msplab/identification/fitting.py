@@ -325,8 +325,10 @@ def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = flo
     ``"exact"`` is CasADi's exact Hessian of the Lagrangian (IPOPT regularises its inertia).
     A fit whose objective stalls stops early with status :data:`STALLED` (:class:`_Stall`); with
     ``cycle``, one that cycles with status :data:`CYCLING`; one that runs past ``budget`` (s of
-    wall time) stops with the iterate it has and status :data:`OVER_BUDGET`.
+    wall time, counted from this call, so the solver's construction is in it) stops with the
+    iterate it has and status :data:`OVER_BUDGET`.
     """
+    entered = time.perf_counter()
     options = {
         "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
         "ipopt.tol": tol, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0,
@@ -342,7 +344,7 @@ def _ipopt(w, R, g, w0, lbw, ubw, max_iter: int, tol: float, budget: float = flo
     options["iteration_callback"] = stall
     solver = ca.nlpsol("fit", "ipopt", {"x": w, "f": 0.5 * ca.sumsqr(R), "g": g}, options)
     start = time.perf_counter()
-    stall.start = start
+    stall.start = entered
     sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
     elapsed = time.perf_counter() - start
     stats = solver.stats()
@@ -453,13 +455,15 @@ def shooting_fit(
     fixed : ndarray of bool, shape (n,), or None
         Parameters held at ``theta0`` (not estimated; their covariance entries are NaN).
     budget : float
-        Wall-time budget of the solver, s (status :data:`OVER_BUDGET` when it runs out).
+        Wall-time budget from this call to the solver's stop, s (status :data:`OVER_BUDGET` when
+        it runs out; the covariance after it is not counted).
     hessian : str
         IPOPT's Lagrangian Hessian, one of :data:`HESSIANS` (see :func:`_ipopt`); with
         ``"switch"`` the two runs share ``max_iter`` and ``budget``.
     """
     if hessian not in HESSIANS:
         raise ValueError(f"shooting_fit: hessian = {hessian!r}; allowed {', '.join(map(repr, HESSIANS))}")
+    entered = time.perf_counter()
     nz, K = z_guess.shape[0], u.shape[1]
     theta0 = np.asarray(theta0, float)
     fixed = np.zeros(len(theta0), bool) if fixed is None else np.asarray(fixed, bool)
@@ -483,11 +487,13 @@ def shooting_fit(
     lbw = np.concatenate([lb_t, np.tile(z_bounds[0], K + 1)])
     ubw = np.concatenate([ub_t, np.tile(z_bounds[1], K + 1)])
     first = "gauss-newton" if hessian == "switch" else hessian
-    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol, budget, first, hessian == "switch")
+    left = budget - (time.perf_counter() - entered)  # the problem's construction counts
+    wsol, iters, elapsed, status = _ipopt(w, R, G, w0, lbw, ubw, max_iter, tol, left, first, hessian == "switch")
     switched = 0
     if status == CYCLING:
         switched = iters
-        wsol, more, extra, status = _ipopt(w, R, G, wsol, lbw, ubw, max_iter - iters, tol, budget - elapsed, "exact")
+        left = budget - (time.perf_counter() - entered)
+        wsol, more, extra, status = _ipopt(w, R, G, wsol, lbw, ubw, max_iter - iters, tol, left, "exact")
         iters, elapsed = iters + more, elapsed + extra
     theta = theta0.copy()
     z, theta[free] = wsol[n:].reshape(nz, K + 1, order="F"), wsol[:n]

@@ -208,9 +208,10 @@ def fit_nonlinear(
     max_iter : int
         IPOPT iteration limit.
     budget : float
-        Wall-time budget of all solver runs together, s: past it the fit stops with the best
-        iterate it has, reported as not identified (status ``Time_Budget_Exceeded``). Must be
-        > 0 (``inf``: no limit); the first start always runs, stopped at once by a spent budget.
+        Wall-time budget of all solver runs together (their construction included), s: past it
+        the fit stops with the best iterate it has, reported as not identified (status
+        ``Time_Budget_Exceeded``). Must be > 0 (``inf``: no limit); the first start always runs,
+        stopped at once by a spent budget.
     valve : bool
         Also estimate the valve's dead band (:data:`VALVE`), started from ``params``.
     friction : str
