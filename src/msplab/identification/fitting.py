@@ -231,7 +231,12 @@ CYCLE_SPREAD = 0.01
 """Relative spread of the objective over :data:`CYCLE_WINDOW` iterations under which a
 Gauss-Newton run whose constraints never held to :data:`STALL_VIOLATION` in that window counts
 as cycling (on the far twin of ``benchmarks/bench_identification.py`` 0.1-0.3 % from
-iteration 20 on; a run still converging, the LuGre rig's there, moves 6-40 %)."""
+iteration 20 on; a run still converging, the LuGre rig's there, moves 6-40 %). The heavy
+Stribeck rig of ``tests/plants.py`` (20 s log) cycles too, with a period of 13 iterations over
+1.4 %: with a spread of 3 % it switched there after 66 iterations and the exact Hessian ended
+worse (1/2 chi^2 2.37e5 against the 1.83e5 of the second start's Gauss-Newton run, supply 10.4
+bar against 8.5, at its budget), so the spread stays 1 % and that rig's first start runs to
+its iteration limit."""
 CYCLING = "Gauss_Newton_Cycling"
 """Status of a Gauss-Newton run stopped by :class:`_Stall` as cycling (``hessian="switch"``
 then goes on with the exact Hessian; never a final status)."""
