@@ -11,19 +11,32 @@ own; above it, the process time is the figure to compare). The nonlinear fit's e
 (one node per sample, rootfinder inside) is not kept, so there is no baseline ratio here: its
 figures are in ``msplab.identification.nonlinear``'s docstring and the README.
 
+BLAS threads: IPOPT's MUMPS calls CasADi's own OpenBLAS (``libcasadi-tp-openblas``, loaded with
+the IPOPT plugin), which starts one thread per core unless ``OPENBLAS_NUM_THREADS`` says
+otherwise when it loads. On these sparse factorisations a second thread only spins: on the
+quiet machine the far twin's pipeline took 264.9 s of process time for 139.6 s of wall time
+with two threads and 131.1 s for 131.2 s with one (the lead's run before the Hessian switch),
+and the thread count changes the rounding, so the iterates (59 against 85 iterations on the
+far twin, objectives 83404.70 and 83407.14, the estimates alike to 0.01 standard error).
+This benchmark therefore runs with one BLAS thread unless ``OPENBLAS_NUM_THREADS`` is set, and
+prints the count; a user of ``msplab identify`` on a small machine sets it the same way.
+
 Run: ``.venv/bin/python benchmarks/bench_identification.py [--nonlinear-seconds S] [--auto-only]``.
 """
 
-import argparse
-import dataclasses
 import os
-import sys
-import time
-from pathlib import Path
 
-from msplab import twin
-from msplab.identification import experiments, linearfit, nonlinear, pipeline
-from msplab.models.parameters import preset
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy and CasADi load their BLAS
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from msplab import twin  # noqa: E402
+from msplab.identification import experiments, linearfit, nonlinear, pipeline  # noqa: E402
+from msplab.models.parameters import preset  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import plants  # noqa: E402
@@ -39,10 +52,14 @@ def _timed(fun, *args, **kwargs):
     wall, cpu = time.perf_counter(), time.process_time()
     out = fun(*args, **kwargs)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return out, wall, f"{wall:.1f} s wall, {cpu:.1f} s process, load {os.getloadavg()[0]:.1f}"
+    return out, wall, (
+        f"{wall:.1f} s wall, {cpu:.1f} s process, load {os.getloadavg()[0]:.1f}, "
+        f"BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}"
+    )
 
 
-def _auto(name: str, log, prior, stroke: float, seconds: float) -> None:
+def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float) -> None:
+    """Run the auto pipeline on ``log`` and print its figures; ``supply`` is the rig's true supply, Pa."""
     result, total, timing = _timed(
         pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS, nonlinear_seconds=seconds
     )
@@ -54,7 +71,13 @@ def _auto(name: str, log, prior, stroke: float, seconds: float) -> None:
     verdict = "met" if total < AUTO_TARGET else "NOT met"
     nl = [r for r in result.stages if r.method == "nonlinear"]
     within = all(r.solve_time <= r.extra["budget_s"] + 5.0 for r in nl)
-    budgets = ", ".join(f"budget {r.extra['budget_s']:g} s, status {r.status}" for r in nl)
+    budgets = ", ".join(
+        f"budget {r.extra['budget_s']:g} s, status {r.status}, supply {r.extra['supply']}"
+        + (f" {r.estimates[nonlinear.SUPPLY] / 1e5:.3f} bar against {supply / 1e5:g}" if nonlinear.SUPPLY in r.estimates else "")
+        + "; starts " + ", ".join(f"{t['status']} {t['iterations']} it ({t['gauss_newton_iterations_before_exact']} Gauss-Newton "
+                                  "before exact)" for t in r.extra["starts"])
+        for r in nl
+    )
     print(f"auto pipeline on {name}, nonlinear window {seconds:g} s: {timing} [{stages}]; identified: {result.identified}; "
           f"target < {AUTO_TARGET:g} s {verdict}; nonlinear stage within its printed budget "
           f"({budgets}): {within}")
@@ -82,13 +105,14 @@ def main() -> None:
             f"{report.iterations} iterations, fit {report.fit_percent:.1f} %, "
             f"validation {report.fit_percent_validation:.1f} %"
         )
-    _auto("the far twin (60 s, pressures logged)", log, thesis, a.stroke, seconds)
+    _auto("the far twin (60 s, pressures logged)", log, thesis, a.stroke, seconds, far.actuator.P_supply)
     rig = plants.ForeignPlant(plants.SMALL, noise_std=1e-4, seed=1)
     V_hi, V_low = plants.key_offsets(rig)
     foreign = experiments.run(
         experiments.random_control(60.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=rig.stroke), rig, stroke=rig.stroke
     )
-    _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke, seconds)
+    _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke, seconds,
+          plants.SMALL.supply)
 
 
 if __name__ == "__main__":
