@@ -58,6 +58,11 @@ def _timed(fun, *args, **kwargs):
     )
 
 
+def _switch(gauss_newton: int) -> str:
+    """How a start's Hessians ran (``fitting.shooting_fit(hessian="switch")``)."""
+    return f"{gauss_newton} Gauss-Newton, then exact" if gauss_newton else "Gauss-Newton only"
+
+
 def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float) -> None:
     """Run the auto pipeline on ``log`` and print its figures; ``supply`` is the rig's true supply, Pa."""
     result, total, timing = _timed(
@@ -74,8 +79,8 @@ def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float) -
     budgets = ", ".join(
         f"budget {r.extra['budget_s']:g} s, status {r.status}, supply {r.extra['supply']}"
         + (f" {r.estimates[nonlinear.SUPPLY] / 1e5:.3f} bar against {supply / 1e5:g}" if nonlinear.SUPPLY in r.estimates else "")
-        + "; starts " + ", ".join(f"{t['status']} {t['iterations']} it ({t['gauss_newton_iterations_before_exact']} Gauss-Newton "
-                                  "before exact)" for t in r.extra["starts"])
+        + "; starts " + ", ".join(f"{t['status']} {t['iterations']} it ({_switch(t['gauss_newton_iterations_before_exact'])})"
+                                  for t in r.extra["starts"])
         for r in nl
     )
     print(f"auto pipeline on {name}, nonlinear window {seconds:g} s: {timing} [{stages}]; identified: {result.identified}; "
