@@ -253,10 +253,12 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
-    "on the Stribeck rig the nonlinear fit does not converge over its 15 s window: each of 3 starts stops at 300 "
-    "iterations (IPOPT cycles across stick/slip corners), held-out validation 94.0 %, supply 9.31 bar against 8.5 "
-    "(+9.5 %), F_static 164 N inside its 500 N bound; 8 or 10 s windows converge (validation 94-95 %) with the "
-    "supply 7.0 or 4.5 % high")))])
+    "on the Stribeck rig the nonlinear fit converges over its 15 s window but to a biased supply: the first start "
+    "stops at 300 Gauss-Newton iterations (never cycling in the sense of fitting.CYCLING, so no switch to the exact "
+    "Hessian), the second (C_v and friction x0.7) converges (Stalled_Objective_Converged, 160 iterations, 460 in "
+    "all), held-out validation 93.5 %, identified, but supply 9.30 bar against 8.5 (+9.4 %; the test asks 3 %), "
+    "F_static 129 N against the rig's 70: the model's valve and friction laws are not the rig's (ISO 6358, "
+    "regularised Stribeck), so the fit's optimum is biased; before the Hessian switch: 3 x 300 iterations, 9.31 bar")))])
 def test_auto_nonlinear_on_random_log(name, thesis):
     # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
     # mass and load are given (what a user knows), valve, friction and supply are not.

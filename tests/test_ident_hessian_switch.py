@@ -8,6 +8,8 @@ known in closed form. The measured convergence on 60 s logs is in
 ``benchmarks/bench_identification.py``; the heavy tests at the end run it.
 """
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -151,3 +153,32 @@ def test_the_nonlinear_fit_uses_the_switch_and_its_tolerance(far, monkeypatch):
     assert (nonlinear.HESSIAN, nonlinear.TOL) == ("switch", 1e-4)
     assert seen == [("switch", 1e-4)]
     assert report.extra["starts"][0]["gauss_newton_iterations_before_exact"] == 5
+
+
+@pytest.mark.heavy
+def test_far_twin_60s_log_converges_after_the_switch(thesis):
+    # The bench's far twin (benchmarks/bench_identification.py): mass +30 %, friction and
+    # viscosity x1.5, 6 bar; 60 s random control input, pressures logged. Its nonlinear stage
+    # (15 s window, 2 substeps, dead band free) cycled under Gauss-Newton to its limit (835
+    # iterations) before the switch; now Gauss-Newton hands over and the exact Hessian converges.
+    from msplab.identification import pipeline
+
+    a = thesis.actuator
+    far = dataclasses.replace(thesis, actuator=dataclasses.replace(
+        a, mass_piston=1.3 * a.mass_piston, F_static=1.5 * a.F_static, F_coulomb=1.5 * a.F_coulomb,
+        beta=1.5 * a.beta, P_supply=600000.0))
+    plant = experiments.TwinPlant(twin.single(far, noise_std=2e-4, seed=1), 1000.0, seed=2)
+    log = experiments.run(experiments.random_control(60.0, 0.59, 0.78, seed=3), plant)
+    result = pipeline.identify(log, thesis, substeps=2, nonlinear_seconds=15.0, nonlinear_budget=600.0)
+    nl = result.stages[-1]
+    assert nl.method == "nonlinear" and nl.status == "Solve_Succeeded" and nl.identified, nl.reasons
+    assert nl.extra["starts"][0]["gauss_newton_iterations_before_exact"] > 0  # Gauss-Newton cycled
+    assert nl.fit_percent_validation >= 90.0
+    # The valve, which the friction's step bias (module docstring of nonlinear) leaves alone:
+    # the dead band within the model's own edge smoothing (valve.EPS_U, 2 mV) of the twin's,
+    # C_v within 1 %.
+    from msplab.models.valve import EPS_U
+
+    for name in ("u_overlap", "u_null", "u_edge"):
+        assert abs(nl.estimates[name] - getattr(far.actuator, name)) < EPS_U, name
+    assert nl.estimates["Cv"] == pytest.approx(far.actuator.Cv, rel=0.01)
