@@ -8,6 +8,7 @@ standard errors. The long fits (60 s, five substeps) stay in tests/test_ident_fi
 """
 
 import dataclasses
+import inspect
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ import pytest
 from msplab import twin
 from msplab.identification import experiments, fitting, nonlinear
 from msplab.identification.fitting import LIMIT_STATUSES, OVER_BUDGET
+from msplab.models.actuator import equilibrium_pressures
 
 
 def _log(far, seconds=3.0, seed=3, pressures=True, supply=True):
@@ -447,3 +449,101 @@ def test_supply_fitted_from_a_prior_far_below_it(far):
     e, s = fitted.estimates, fitted.std
     assert fitted.identified and e["P_supply"] > 1.5 * 3e5
     assert abs(e["P_supply"] - 6e5) < 4 * s["P_supply"] and s["P_supply"] < 2000.0
+
+
+class _Handed(Exception):
+    """Raised by the stand-in solver of :func:`_problem` with the problem it was handed."""
+
+
+def _problem(monkeypatch, log, prior, **options):
+    """The arguments (by name) of fit_nonlinear's first ``shooting_fit`` call on ``log``, one
+    substep per sample; nothing is solved (the stand-in raises before IPOPT runs)."""
+    signature = inspect.signature(fitting.shooting_fit)
+
+    def handed(*args, **kwargs):
+        raise _Handed(signature.bind(*args, **kwargs).arguments)
+
+    monkeypatch.setattr(nonlinear, "shooting_fit", handed)
+    with pytest.raises(_Handed) as caught:
+        nonlinear.fit_nonlinear(log, prior, substeps=1, **options)
+    return caught.value.args[0]
+
+
+def test_the_solver_is_given_the_log_in_bar(far_log, far, monkeypatch):
+    # The step's pressures are in bar (step_function; 1 bar = 1e5 Pa exactly): the solver's
+    # chamber measurements, their weights and the supply input are the log's pascals / 1e5 to
+    # the floats' precision. (A unit off by 1e-5, 6 Pa of 6 bar, moves the estimates of a
+    # noisy log by under 0.01 of their errors, so only the problem handed over shows it.)
+    got = _problem(monkeypatch, far_log, far, pressure_sigma=1500.0)
+    n = 200  # samples fitted (2/3 of the 3 s log)
+    assert got["outputs"] == [0, 2, 3]
+    np.testing.assert_array_equal(got["y"][0], far_log.x[:n, 0])
+    np.testing.assert_allclose(got["y"][1:] * 1e5, [far_log.p_A[:n, 0], far_log.p_B[:n, 0]], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(got["sigma"] * [1.0, 1e5, 1e5], [twin.ENCODER_STEP / np.sqrt(12.0), 1500.0, 1500.0], rtol=1e-12)
+    # the inputs of the n - 1 steps: the valve voltage and the logged supply
+    np.testing.assert_array_equal(got["u"][0], far_log.u_valve[: n - 1, 0])
+    np.testing.assert_allclose(got["u"][1] * 1e5, far_log.p_supply[: n - 1], rtol=1e-12, atol=0)
+    given = _problem(monkeypatch, far_log, far, supply=6.1e5)
+    np.testing.assert_allclose(given["u"][1] * 1e5, 6.1e5, rtol=1e-12)
+
+
+def _quadratic_slopes(t, y, window):
+    """The slope at each sample of the least-squares quadratic (numpy.polyfit) over the
+    ``window`` samples centred on it, or over the first or last ``window`` near the ends."""
+    v = np.empty(len(y))
+    for k in range(len(y)):
+        lo = min(max(k - window // 2, 0), len(y) - window)
+        v[k] = np.polyfit(t[lo : lo + window] - t[k], y[lo : lo + window], 2)[1]
+    return v
+
+
+@pytest.mark.parametrize("samples, window", [(200, 21), (21, 21), (20, 19)])
+def test_the_start_is_read_off_the_log(far_log, far, monkeypatch, samples, window):
+    # The states IPOPT starts from: the reading, its velocity as the slope of the local
+    # least-squares quadratic over 21 samples (0.2 s; over the longest odd number of samples
+    # a shorter window has), and the logged chamber pressures.
+    got = _problem(monkeypatch, far_log, far, fit_seconds=samples / 100.0)
+    z = got["z_guess"]
+    assert z.shape == (4, samples)
+    np.testing.assert_array_equal(z[0], far_log.x[:samples, 0])
+    v = _quadratic_slopes(far_log.t[:samples], far_log.x[:samples, 0], window)
+    np.testing.assert_allclose(z[1], v, rtol=0, atol=1e-10 * np.abs(v).max())
+    np.testing.assert_allclose(z[2:] * 1e5, [far_log.p_A[:samples, 0], far_log.p_B[:samples, 0]], rtol=1e-12, atol=0)
+
+
+def test_a_position_only_start_balances_the_piston_at_the_logged_supply(far, monkeypatch):
+    # No chamber pressures logged: the start holds the piston still without friction at the
+    # log's mean supply (6 bar), not the prior's 7 bar: chamber B at the mean of atmosphere
+    # and supply, chamber A balancing the load (models.actuator.equilibrium_pressures).
+    log = _log(far, pressures=False)
+    prior = dataclasses.replace(far, actuator=dataclasses.replace(far.actuator, P_supply=7e5))
+    z = _problem(monkeypatch, log, prior)["z_guess"]
+    a = dataclasses.replace(prior.actuator, F_round=nonlinear.ROUNDING, P_supply=float(np.mean(log.p_supply)))
+    assert np.mean(log.p_supply) == pytest.approx(6e5, rel=0.01)
+    pA, pB = equilibrium_pressures(a)
+    assert pB == pytest.approx(0.5 * (a.P_atm + np.mean(log.p_supply)), rel=1e-12)
+    np.testing.assert_allclose(z[2:] * 1e5, np.array([[pA], [pB]]) * np.ones(z.shape[1]), rtol=1e-12)
+
+
+def test_a_prior_value_near_zero_is_scaled_by_its_floor(far_log, far, monkeypatch):
+    # beta = 0, F_coulomb = 0.4 N and the valve's null offset 0 in the prior: their decision
+    # variables are in units of SCALE_FLOOR (10 N s/m, 1 N, 0.1 V), so their bounds are the
+    # BOUNDS over those units. (Scaled by 1e-12 instead, the zero-beta fit of
+    # test_a_zero_prior_value_moves_from_its_floor_scale reaches the same optimum in 53
+    # iterations instead of 21: measured.)
+    a = dataclasses.replace(far.actuator, beta=0.0, F_coulomb=0.4, u_null=0.0)
+    got = _problem(monkeypatch, far_log, dataclasses.replace(far, actuator=a), valve=True)
+    names = nonlinear.FREE + nonlinear.VALVE
+    i = {n: names.index(n) for n in ("beta", "F_coulomb", "u_null")}
+    lower, upper = got["theta_bounds"]
+    for name, floor in (("beta", 10.0), ("F_coulomb", 1.0), ("u_null", 0.1)):
+        assert nonlinear.SCALE_FLOOR[name] == floor
+        assert (lower[i[name]] * floor, upper[i[name]] * floor) == pytest.approx(nonlinear.BOUNDS[name], rel=1e-12), name
+        assert got["theta0"][i[name]] * floor == pytest.approx(getattr(a, name), abs=1e-12), name
+
+
+def test_the_iteration_limit_by_default(far_log, far, monkeypatch):
+    # IPOPT's limit is the signature's 300 iterations unless given (the fits here converge
+    # in 16 to 28 from the thesis and twin priors, so no fit of this file reaches it).
+    assert _problem(monkeypatch, far_log, far)["max_iter"] == 300
+    assert _problem(monkeypatch, far_log, far, max_iter=4)["max_iter"] == 4

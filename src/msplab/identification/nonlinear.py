@@ -257,8 +257,10 @@ def fit_nonlinear(
     outputs = [0, 2, 3] if has_p else [0]
     sigma = np.array([ENCODER_STEP / np.sqrt(12.0)] + [pressure_sigma / 1e5] * (2 if has_p else 0))
 
-    # States read off the data; pressures from the log, else the load-balancing pair.
-    window = max(5, min(21, n_fit - (1 - n_fit % 2)))
+    # States read off the data: the reading; its velocity, the slope of the least-squares
+    # quadratic over 21 samples (Savitzky-Golay; the longest odd window of a shorter fit,
+    # 19 at the least as n_fit >= 20); the logged pressures, else the load-balancing pair.
+    window = min(21, n_fit - (1 - n_fit % 2))
     v = savgol_filter(y[:n_fit], window, 2, deriv=1, delta=dt)
     if has_p:
         pA, pB = log.p_A[:n_fit, 0], log.p_B[:n_fit, 0]
