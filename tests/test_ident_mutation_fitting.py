@@ -353,3 +353,31 @@ def test_solver_counts_and_times_are_reported():
     assert 0 < fit.least_squares(ca.Function("r", [theta], [theta - 1.0]), [0.0], [-5.0], [5.0]).solve_time < 60.0
     # The tolerance is passed to IPOPT: a loose one stops in fewer iterations.
     assert _shoot(u, y, tol=1e-1).iterations < _shoot(u, y, tol=1e-12).iterations
+
+
+def test_shooting_fit_tolerance_by_default():
+    # 1e-8 unless given (the signature's, IPOPT's own default): the default run is the run
+    # given 1e-8, iteration for iteration (IPOPT is deterministic), and a tolerance of 1
+    # stops sooner on this log (6 iterations against 10, measured), so the two can differ.
+    u, _, y = _first_order()
+    default, given = _shoot(u, y), _shoot(u, y, tol=1e-8)
+    assert default.iterations == given.iterations > _shoot(u, y, tol=1.0).iterations
+    np.testing.assert_array_equal(default.theta, given.theta)
+
+
+def test_shooting_fit_residuals_of_two_outputs_one_with_gaps():
+    # Both states measured, the second (the first one node late) only at every other node, as
+    # the chamber pressures of a nonlinear fit with two substeps: the residuals are (z - y) /
+    # sigma of the measured entries, node by node.
+    u, _, y = _first_order()
+    zo, zn, uu, th = ca.SX.sym("zo", 2), ca.SX.sym("zn", 2), ca.SX.sym("u"), ca.SX.sym("th", 2)
+    step = ca.Function("delayed", [zo, zn, uu, th], [ca.vertcat(zn[0] - th[0] * zo[0] - th[1] * uu, zn[1] - zo[0])])
+    Y = np.vstack([y, np.r_[y[0], y[:-1]]])
+    Y[1, 1::2] = np.nan
+    sigma = np.array([0.01, 0.02])
+    sol = fit.shooting_fit(step, u[None, :], Y, [0, 1], sigma, np.array([0.5, 1.0]),
+                           (np.array([0.0, 0.0]), np.array([2.0, 2.0])), np.nan_to_num(Y, nan=0.0),
+                           (np.array([-10.0, -10.0]), np.array([10.0, 10.0])))
+    assert sol.status in fit.CONVERGED
+    measured = np.isfinite(Y).T
+    np.testing.assert_allclose(sol.residual, ((sol.z - Y) / sigma[:, None]).T[measured], rtol=0, atol=1e-9)
