@@ -97,6 +97,9 @@ def test_identifiability_threshold():
         "a is not identified by this log: standard error 1.01 (50 % of 2)"]
     assert fit.identifiability_warnings(["a"], [-2.0], [1.2]) == [
         "a is not identified by this log: standard error 1.2 (60 % of -2)"]
+    # An estimate under 1 in magnitude (a valve constant, m/V): the percentage is of it too.
+    assert fit.identifiability_warnings(["Cv"], [1e-3], [2e-3]) == [
+        "Cv is not identified by this log: standard error 0.002 (200 % of 0.001)"]
     assert fit.identifiability_warnings(["a", "b"], [1.0, 1.0], [float("inf"), 0.1]) == [
         "a is not identified by this log: standard error inf (infinite of 1)"]
     assert fit.identifiability_warnings(["a"], [2.0], [1.5], threshold=0.8) == []
@@ -130,6 +133,15 @@ def test_covariance_by_hand():
     # (1, 1) / sqrt 2) is 0.05 everywhere, times s^2 = 2 / (4 - 2); no infinite entry.
     cov = fit._covariance(np.array([[1.0, 1.0], [2.0, 2.0]]), np.array([1.0, 1.0]), 4)
     np.testing.assert_allclose(cov, np.full((2, 2), 0.05), rtol=1e-12)
+    # Columns 2^-23 apart (J^T J exact in floats, regular, condition 1.6e15): the variances
+    # are its inverse's, by hand s^2 ((1 + e)^2 + 1) / e^2 and s^2 2 / e^2 with s^2 = 2 / (3 - 2)
+    # (inv's rounding measured 6e-8), not the pseudo-inverse's, which drops the eigenvalue
+    # under 1e-15 of the largest (0.25 and 0.25); the same scaled by 2^30, variances under 1.
+    e = 2.0**-23
+    J = np.array([[1.0, 1.0], [1.0, 1.0 + e]])
+    by_hand = 2.0 * np.array([(1 + e) ** 2 + 1, 2.0]) / e**2
+    np.testing.assert_allclose(np.diag(fit._covariance(J, np.ones(2), 3)), by_hand, rtol=1e-6)
+    np.testing.assert_allclose(np.diag(fit._covariance(2.0**30 * J, np.ones(2), 3)), by_hand / 2.0**60, rtol=1e-6)
 
 
 def test_to_scipy_keeps_the_pattern():
