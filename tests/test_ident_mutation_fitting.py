@@ -97,6 +97,9 @@ def test_identifiability_threshold():
         "a is not identified by this log: standard error 1.01 (50 % of 2)"]
     assert fit.identifiability_warnings(["a"], [-2.0], [1.2]) == [
         "a is not identified by this log: standard error 1.2 (60 % of -2)"]
+    # An estimate under 1 in magnitude (a valve constant, m/V): the percentage is of it too.
+    assert fit.identifiability_warnings(["Cv"], [1e-3], [2e-3]) == [
+        "Cv is not identified by this log: standard error 0.002 (200 % of 0.001)"]
     assert fit.identifiability_warnings(["a", "b"], [1.0, 1.0], [float("inf"), 0.1]) == [
         "a is not identified by this log: standard error inf (infinite of 1)"]
     assert fit.identifiability_warnings(["a"], [2.0], [1.5], threshold=0.8) == []
@@ -130,6 +133,15 @@ def test_covariance_by_hand():
     # (1, 1) / sqrt 2) is 0.05 everywhere, times s^2 = 2 / (4 - 2); no infinite entry.
     cov = fit._covariance(np.array([[1.0, 1.0], [2.0, 2.0]]), np.array([1.0, 1.0]), 4)
     np.testing.assert_allclose(cov, np.full((2, 2), 0.05), rtol=1e-12)
+    # Columns 2^-23 apart (J^T J exact in floats, regular, condition 1.6e15): the variances
+    # are its inverse's, by hand s^2 ((1 + e)^2 + 1) / e^2 and s^2 2 / e^2 with s^2 = 2 / (3 - 2)
+    # (inv's rounding measured 6e-8), not the pseudo-inverse's, which drops the eigenvalue
+    # under 1e-15 of the largest (0.25 and 0.25); the same scaled by 2^30, variances under 1.
+    e = 2.0**-23
+    J = np.array([[1.0, 1.0], [1.0, 1.0 + e]])
+    by_hand = 2.0 * np.array([(1 + e) ** 2 + 1, 2.0]) / e**2
+    np.testing.assert_allclose(np.diag(fit._covariance(J, np.ones(2), 3)), by_hand, rtol=1e-6)
+    np.testing.assert_allclose(np.diag(fit._covariance(2.0**30 * J, np.ones(2), 3)), by_hand / 2.0**60, rtol=1e-6)
 
 
 def test_to_scipy_keeps_the_pattern():
@@ -353,3 +365,31 @@ def test_solver_counts_and_times_are_reported():
     assert 0 < fit.least_squares(ca.Function("r", [theta], [theta - 1.0]), [0.0], [-5.0], [5.0]).solve_time < 60.0
     # The tolerance is passed to IPOPT: a loose one stops in fewer iterations.
     assert _shoot(u, y, tol=1e-1).iterations < _shoot(u, y, tol=1e-12).iterations
+
+
+def test_shooting_fit_tolerance_by_default():
+    # 1e-8 unless given (the signature's, IPOPT's own default): the default run is the run
+    # given 1e-8, iteration for iteration (IPOPT is deterministic), and a tolerance of 1
+    # stops sooner on this log (6 iterations against 10, measured), so the two can differ.
+    u, _, y = _first_order()
+    default, given = _shoot(u, y), _shoot(u, y, tol=1e-8)
+    assert default.iterations == given.iterations > _shoot(u, y, tol=1.0).iterations
+    np.testing.assert_array_equal(default.theta, given.theta)
+
+
+def test_shooting_fit_residuals_of_two_outputs_one_with_gaps():
+    # Both states measured, the second (the first one node late) only at every other node, as
+    # the chamber pressures of a nonlinear fit with two substeps: the residuals are (z - y) /
+    # sigma of the measured entries, node by node.
+    u, _, y = _first_order()
+    zo, zn, uu, th = ca.SX.sym("zo", 2), ca.SX.sym("zn", 2), ca.SX.sym("u"), ca.SX.sym("th", 2)
+    step = ca.Function("delayed", [zo, zn, uu, th], [ca.vertcat(zn[0] - th[0] * zo[0] - th[1] * uu, zn[1] - zo[0])])
+    Y = np.vstack([y, np.r_[y[0], y[:-1]]])
+    Y[1, 1::2] = np.nan
+    sigma = np.array([0.01, 0.02])
+    sol = fit.shooting_fit(step, u[None, :], Y, [0, 1], sigma, np.array([0.5, 1.0]),
+                           (np.array([0.0, 0.0]), np.array([2.0, 2.0])), np.nan_to_num(Y, nan=0.0),
+                           (np.array([-10.0, -10.0]), np.array([10.0, 10.0])))
+    assert sol.status in fit.CONVERGED
+    measured = np.isfinite(Y).T
+    np.testing.assert_allclose(sol.residual, ((sol.z - Y) / sigma[:, None]).T[measured], rtol=0, atol=1e-9)
