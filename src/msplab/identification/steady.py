@@ -1,0 +1,162 @@
+"""The velocity gain K_v (5.25) a nonlinear parameter set holds: its steady state at a constant valve.
+
+K_v is the steady velocity of the +-u steps through the friction function, per volt: at the
+valve voltages ``5 + V_hi + u`` (extending) and ``5 - V_low - u`` (retracting). A log's short
+holds cannot show it where the chambers' slow mode outlasts them (``tests/test_ident_foreign.py``),
+but a model of the chambers fitted across the whole log (:mod:`msplab.identification.nonlinear`)
+has it in its equations: the velocity and chamber pressures at which the actuator ODE
+(:func:`msplab.models.actuator.actuator`) has zero acceleration and zero pressure rates. The
+chamber volumes only scale the pressure rates (5.15), so that state is the same at every
+position; it is solved at mid-stroke, by CasADi's Newton rootfinder, in the scaling
+``(v [m/s], p_A [bar], p_B [bar])``, residuals ``(xddot / 10 [m/s^2], dp_A / 1e6, dp_B / 1e6 [Pa/s])``.
+In steady sliding the stick-slip clamp is saturated, so friction is the Coulomb-Stribeck limit
+at that velocity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from msplab.models.actuator import actuator
+from msplab.models.parameters import ActuatorParameters, Parameters
+
+PRESSURE_GUESS = (0.7, 0.6)
+"""Newton's start for (p_A, p_B), as fractions of the supply pressure (absolute)."""
+TOLERANCE = 1e-10
+"""Newton's tolerance on the scaled residuals (module docstring)."""
+
+
+class NoSteadyState(ValueError):
+    """The model has no steady sliding state at that valve voltage (or Newton found none)."""
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """A steady sliding state of the actuator at a constant valve voltage (SI)."""
+
+    u_valve: float
+    """Valve voltage, V."""
+    velocity: float
+    """Piston velocity, m/s (> 0 extending)."""
+    p_A: float
+    """Chamber A pressure, Pa absolute."""
+    p_B: float
+    """Chamber B pressure, Pa absolute."""
+
+
+@dataclass(frozen=True)
+class SteadyGain:
+    """K_v per direction from the model's steady states at the +-u steps (m/(V s); V)."""
+
+    Kv_ext: float
+    Kv_ret: float
+    u: float
+    """Control input of the steps past the offsets, V."""
+    V_hi: float
+    V_low: float
+    extending: SteadyState
+    retracting: SteadyState
+
+    def to_dict(self) -> dict:
+        """JSON form (m/(V s), V, m/s, Pa)."""
+        return {
+            "Kv_ext": self.Kv_ext, "Kv_ret": self.Kv_ret, "u": self.u, "V_hi": self.V_hi, "V_low": self.V_low,
+            **{
+                name: {"u_valve_V": s.u_valve, "velocity": s.velocity, "p_A_Pa": s.p_A, "p_B_Pa": s.p_B}
+                for name, s in (("extending", self.extending), ("retracting", self.retracting))
+            },
+        }
+
+
+def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float, friction: str = "stick-slip") -> SteadyState:
+    """The state at which ``act``'s ODE has zero acceleration and pressure rates at ``u_valve`` (V).
+
+    Parameters
+    ----------
+    act : ActuatorParameters
+        The model (supply ``act.P_supply``).
+    u_valve : float
+        Constant valve voltage, V; outside the dead band ``5 + u_null +- u_overlap``.
+    velocity_guess : float
+        Newton's start, m/s; its sign is the direction the valve drives.
+    friction : str
+        Friction law of the model (:func:`msplab.models.piston.friction_expr`).
+
+    Raises
+    ------
+    NoSteadyState
+        When ``u_valve`` is inside the dead band, Newton does not converge, or it lands on a
+        velocity of the other sign than the valve drives, or on a pressure outside
+        (atmosphere, supply).
+    """
+    u_valve = float(u_valve)
+    centre = 5.0 + act.u_null
+    if abs(u_valve - centre) <= act.u_overlap:
+        raise NoSteadyState(
+            f"u_valve = {u_valve:.4g} V is inside the model's dead band [{centre - act.u_overlap:.4g}, "
+            f"{centre + act.u_overlap:.4g}] V: the valve is shut, the piston does not slide steadily"
+        )
+    direction = 1.0 if u_valve > centre else -1.0
+    if not np.sign(velocity_guess) == direction:
+        raise ValueError(f"velocity_guess = {velocity_guess!r} m/s: must have the sign {direction:+g} the valve at {u_valve:.4g} V drives")
+    w = ca.SX.sym("w", 3)
+    s = ca.vertcat(act.stroke / 2.0, w[0], w[1] * 1e5, w[2] * 1e5)
+    ds = actuator(act, friction=friction).ode(s, u_valve, act.P_supply, ca.DM.zeros(0, 1))[0]
+    residual = ca.Function("zero_rates", [w], [ca.vertcat(ds[1] / 10.0, ds[2] / 1e6, ds[3] / 1e6)])
+    newton = ca.rootfinder("steady", "newton", residual, {"abstol": TOLERANCE, "max_iter": 100, "error_on_fail": False})
+    start = [float(velocity_guess)] + [f * act.P_supply / 1e5 for f in PRESSURE_GUESS]
+    sol = np.asarray(newton(start), float).ravel()
+    v, p_A, p_B = sol[0], sol[1] * 1e5, sol[2] * 1e5
+    left = float(np.max(np.abs(np.asarray(residual(sol), float))))
+    found = f"v {v:.4g} m/s, p_A {p_A:.4g} Pa, p_B {p_B:.4g} Pa, residual {left:.2g}"
+    if not (newton.stats()["success"] and left <= TOLERANCE):
+        raise NoSteadyState(f"at u_valve = {u_valve:.4g} V Newton did not converge from {velocity_guess:+.4g} m/s ({found})")
+    if not np.sign(v) == direction:
+        raise NoSteadyState(f"at u_valve = {u_valve:.4g} V the zero-rate state moves the wrong way ({found}): no steady sliding")
+    if not (act.P_atm < min(p_A, p_B) and max(p_A, p_B) < act.P_supply):
+        raise NoSteadyState(
+            f"at u_valve = {u_valve:.4g} V the zero-rate state has a pressure outside ({act.P_atm:.4g}, {act.P_supply:.4g}) Pa ({found})"
+        )
+    return SteadyState(u_valve=u_valve, velocity=float(v), p_A=float(p_A), p_B=float(p_B))
+
+
+def steady_kv(
+    params: Parameters, u: float = 0.5, offsets: tuple[float, float] | None = None, friction: str = "stick-slip"
+) -> SteadyGain:
+    """K_v (m/(V s)) per direction of the nonlinear model ``params.actuator`` from its steady states.
+
+    Parameters
+    ----------
+    params : Parameters
+        An identified set (:func:`msplab.identification.nonlinear.fit_nonlinear`); Newton
+        starts from its linear K_v (``params.linear.Kv``).
+    u : float
+        Control input of the steps past the offsets, V (> 0; 0.5 as (5.25)).
+    offsets : (float, float) or None
+        (V_hi, V_low), V, of the friction function; None: ``params.linear``'s.
+    friction : str
+        Friction law the model was fitted with.
+
+    Raises
+    ------
+    NoSteadyState
+        As :func:`steady_state`, naming the direction.
+    """
+    if not (np.isfinite(u) and u > 0):
+        raise ValueError(f"u = {u!r} V: must be finite and > 0")
+    V_hi, V_low = offsets if offsets is not None else (params.linear.V_hi, params.linear.V_low)
+    guess = params.linear.Kv * u
+    states = []
+    for name, sign, level in (("extending", 1.0, 5.0 + V_hi + u), ("retracting", -1.0, 5.0 - V_low - u)):
+        try:
+            states.append(steady_state(params.actuator, level, sign * guess, friction))
+        except NoSteadyState as err:
+            raise NoSteadyState(f"{name} (u = {u:g} V past the offset {V_hi if sign > 0 else V_low:.4g} V): {err}") from None
+    ext, ret = states
+    return SteadyGain(
+        Kv_ext=ext.velocity / u, Kv_ret=-ret.velocity / u, u=float(u), V_hi=float(V_hi), V_low=float(V_low),
+        extending=ext, retracting=ret,
+    )
