@@ -17,11 +17,11 @@ import pytest
 
 import plants
 from msplab.cli import main
-from msplab.identification import experiments, nonlinear, openloop, pipeline, steps
+from msplab.identification import experiments, nonlinear, openloop, pipeline, steady, steps
 from msplab.identification.fitting import OVER_BUDGET
 from msplab.identification.logs import Log, LogError, write_log
 from msplab.models.linear import linear_model
-from msplab.models.parameters import load_json
+from msplab.models.parameters import load_json, preset
 from msplab.platform.controller import make_controller
 
 SPECS = {"small": plants.SMALL, "heavy": plants.HEAVY}
@@ -289,25 +289,55 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
     assert report.solve_time < 30.0
 
 
+@functools.lru_cache(maxsize=None)
+def _random_log_identified(name):
+    """The pipeline on a 20 s random control input through the rig's key offsets (5.2.3); the rig's
+    geometry, mass and load are given (what a user knows), valve, friction and supply are not."""
+    spec = SPECS[name]
+    plant, (V_hi, V_low), _ = _plant(name)
+    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
+    return pipeline.identify(log, plants.user_prior(spec, preset("thesis")), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
+
+
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
     "on the Stribeck rig the nonlinear fit does not converge over its 15 s window: each of 3 starts stops at 300 "
     "iterations (IPOPT cycles across stick/slip corners), held-out validation 94.0 %, supply 9.31 bar against 8.5 "
     "(+9.5 %), F_static 164 N inside its 500 N bound; 8 or 10 s windows converge (validation 94-95 %) with the "
     "supply 7.0 or 4.5 % high")))])
-def test_auto_nonlinear_on_random_log(name, thesis):
-    # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
-    # mass and load are given (what a user knows), valve, friction and supply are not.
+def test_auto_nonlinear_on_random_log(name):
     spec = SPECS[name]
-    plant, (V_hi, V_low), _ = _plant(name)
-    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
-    result = pipeline.identify(log, plants.user_prior(spec, thesis), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
-    linear, nl = result.stages
+    linear, nl = _random_log_identified(name).stages
     assert nl.method == "nonlinear" and nl.extra["valve_dead_band_fitted"] and nl.extra["supply"] == "fitted"
     assert nl.fit_percent_validation >= 90.0
     assert nl.identified, nl.reasons
     # The supply pressure is the rig's (5 bar), not the prior's 7 bar.
     assert nl.estimates["P_supply"] == pytest.approx(spec.supply, rel=0.03)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_nonlinear_steady_state_kv_within_5_percent(name):
+    # K_v from the steady state of the nonlinear model fitted to the random log (steady.steady_kv:
+    # its own equations at zero acceleration and pressure rates), at the key's openings: the
+    # chamber model fitted across the log holds the steady velocity the 0.4-1 s holds of the step
+    # log cannot show (test_step_log_kv_within_5_percent). Measured SMALL 0.4476 / 0.3857 against
+    # 0.4390 / 0.3828 (+1.9 / +0.8 %, fit converged, validation 97 %); HEAVY 0.7147 / 0.6194 against
+    # 0.7260 / 0.6178 (-1.6 / +0.3 %) from a fit that is NOT identified (IPOPT at its iteration
+    # limit, supply 9.3 bar against 8.5: test_auto_nonlinear_on_random_log): the steady gain is
+    # better determined than the supply.
+    nl = _random_log_identified(name).stages[-1]
+    offsets, (kv_ext, kv_ret) = _keys(name)
+    gain = steady.steady_kv(nl.params, offsets=offsets, friction=nl.extra["friction"])
+    assert gain.Kv_ext == pytest.approx(kv_ext, rel=0.05)
+    assert gain.Kv_ret == pytest.approx(kv_ret, rel=0.05)
+    # At the linear stage's offsets (the pipeline's: SMALL 0.602 / 0.600 V, HEAVY 0.703 / 0.710 V
+    # against the keys' 0.615 / 0.650 and 0.728 / 0.806) the model's steady velocity is the rig's
+    # own there to 5 % too (measured within 0.4-1.7 %); its K_v there differs from the key by what
+    # the offsets miss (down to -20 % retracting on HEAVY).
+    at_linear = steady.steady_kv(nl.params, friction=nl.extra["friction"])
+    for s in (at_linear.extending, at_linear.retracting):
+        assert s.velocity == pytest.approx(plants.steady_state(SPECS[name], s.u_valve, s.velocity)[0], rel=0.05)
 
 
 def test_cli_auto_every_cylinder_saves_each_ones_offsets(tmp_path, capsys):
