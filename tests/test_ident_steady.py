@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from msplab.identification.steady import NoSteadyState, steady_kv, steady_state
+from msplab.models.parameters import G
 from msplab.twin import Twin
 
 NEWTON_TOL = 1.0e-6
@@ -28,8 +29,11 @@ def test_twin_started_at_the_steady_state_stays_there(thesis):
     # A zero of the ODE is a fixed point of the twin's implicit-Euler step: over 1 s from
     # mid-stroke the velocity and pressures stay within the twin's Newton tolerance and the
     # piston travels v t; a 2 % velocity kick decays back to it (the state is stable).
-    gain = steady_kv(thesis)
-    for _, s in _states(gain):
+    # Also the slow state 0.07 V past V_hi (5.66 V, 14 mV past the overlap's edge: 0.036 m/s), where
+    # Newton from the plain pressures had landed on a root with p_B below zero.
+    near_edge = steady_kv(thesis, u=0.07).extending
+    assert 0 < near_edge.velocity < 0.05
+    for _, s in (*_states(steady_kv(thesis)), ("edge", near_edge)):
         z0 = np.array([0.5 * thesis.actuator.stroke, s.velocity, s.p_A, s.p_B])
         run = Twin([thesis.actuator], compiled=False).simulate(np.full(100, s.u_valve), z0)
         assert np.abs(run.xdot[:, 0] - s.velocity).max() < NEWTON_TOL
@@ -71,6 +75,25 @@ def test_inside_the_dead_band_is_an_error(thesis):
         steady_kv(thesis, u=0.05)
     with pytest.raises(NoSteadyState, match="dead band"):
         steady_state(act, hi - 1e-3, 0.1)
+
+
+def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
+    # Extending needs p_A A_A - p_B A_B - P_atm A_r > F_L with p_A < P_s and p_B > P_atm, i.e.
+    # F_L < (P_s - P_atm) A_A: past that no steady state (an error that says so); at 99 % of it the
+    # steady state has p_A within 1 % of the gauge supply of P_s and balances the forces.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    for share in (1.01, 0.99):
+        load = dataclasses.replace(act, F_load=share * lift - act.mass_load * G)
+        if share > 1:
+            with pytest.raises(NoSteadyState, match=r"at u_valve = 6.09 V Newton found no steady state from \+0.3 m/s"):
+                steady_state(load, 6.09, 0.3)
+            continue
+        s = steady_state(load, 6.09, 0.3)
+        assert act.P_supply - 0.01 * (act.P_supply - act.P_atm) < s.p_A < act.P_supply and act.P_atm < s.p_B
+        limit = act.F_coulomb + (act.F_static - act.F_coulomb) * np.exp(-((s.velocity / act.v_stribeck) ** 2))
+        net = s.p_A * act.area_A - s.p_B * act.area_B - act.P_atm * act.area_rod - share * lift - limit - act.beta * s.velocity
+        assert abs(net) < 1e-6 * lift
 
 
 def test_bad_arguments_say_what_is_allowed(thesis):

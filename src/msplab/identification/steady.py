@@ -7,8 +7,11 @@ but a model of the chambers fitted across the whole log (:mod:`msplab.identifica
 has it in its equations: the velocity and chamber pressures at which the actuator ODE
 (:func:`msplab.models.actuator.actuator`) has zero acceleration and zero pressure rates. The
 chamber volumes only scale the pressure rates (5.15), so that state is the same at every
-position; it is solved at mid-stroke, by CasADi's Newton rootfinder, in the scaling
-``(v [m/s], p_A [bar], p_B [bar])``, residuals ``(xddot / 10 [m/s^2], dp_A / 1e6, dp_B / 1e6 [Pa/s])``.
+position; it is solved at mid-stroke, by CasADi's Newton rootfinder, for the velocity (m/s) and
+the chamber pressures written as logistic functions between atmosphere and supply (so Newton
+cannot land on a root with a pressure below atmosphere, as it did from the plain pressures near
+the dead band's edge and under loads near what the supply lifts), from both pressures midway;
+residuals ``(xddot / 10 [m/s^2], dp_A / 1e6, dp_B / 1e6 [Pa/s])``.
 In steady sliding the stick-slip clamp is saturated, so friction is the Coulomb-Stribeck limit
 at that velocity.
 """
@@ -23,8 +26,6 @@ import numpy as np
 from msplab.models.actuator import actuator
 from msplab.models.parameters import ActuatorParameters, Parameters
 
-PRESSURE_GUESS = (0.7, 0.6)
-"""Newton's start for (p_A, p_B), as fractions of the supply pressure (absolute)."""
 TOLERANCE = 1e-10
 """Newton's tolerance on the scaled residuals (module docstring)."""
 
@@ -88,9 +89,9 @@ def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float,
     Raises
     ------
     NoSteadyState
-        When ``u_valve`` is inside the dead band, Newton does not converge, or it lands on a
-        velocity of the other sign than the valve drives, or on a pressure outside
-        (atmosphere, supply).
+        When ``u_valve`` is inside the dead band, Newton does not converge (e.g. a load the
+        supply cannot lift), or it lands on a velocity of the other sign than the valve drives
+        or on a chamber at atmosphere or supply pressure.
     """
     u_valve = float(u_valve)
     centre = 5.0 + act.u_null
@@ -103,22 +104,25 @@ def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float,
     if not np.sign(velocity_guess) == direction:
         raise ValueError(f"velocity_guess = {velocity_guess!r} m/s: must have the sign {direction:+g} the valve at {u_valve:.4g} V drives")
     w = ca.SX.sym("w", 3)
-    s = ca.vertcat(act.stroke / 2.0, w[0], w[1] * 1e5, w[2] * 1e5)
+    span = act.P_supply - act.P_atm
+    pressures = act.P_atm + span / (1.0 + ca.exp(-w[1:]))  # logistic: inside (atmosphere, supply)
+    s = ca.vertcat(act.stroke / 2.0, w[0], pressures)
     ds = actuator(act, friction=friction).ode(s, u_valve, act.P_supply, ca.DM.zeros(0, 1))[0]
     residual = ca.Function("zero_rates", [w], [ca.vertcat(ds[1] / 10.0, ds[2] / 1e6, ds[3] / 1e6)])
     newton = ca.rootfinder("steady", "newton", residual, {"abstol": TOLERANCE, "max_iter": 100, "error_on_fail": False})
-    start = [float(velocity_guess)] + [f * act.P_supply / 1e5 for f in PRESSURE_GUESS]
-    sol = np.asarray(newton(start), float).ravel()
-    v, p_A, p_B = sol[0], sol[1] * 1e5, sol[2] * 1e5
+    sol = newton([float(velocity_guess), 0.0, 0.0])  # both pressures start midway
+    v = float(sol[0])
+    p_A, p_B = (float(p) for p in ca.Function("pressures", [w], [pressures])(sol).full().ravel())
     left = float(np.max(np.abs(np.asarray(residual(sol), float))))
     found = f"v {v:.4g} m/s, p_A {p_A:.4g} Pa, p_B {p_B:.4g} Pa, residual {left:.2g}"
-    if not (newton.stats()["success"] and left <= TOLERANCE):
-        raise NoSteadyState(f"at u_valve = {u_valve:.4g} V Newton did not converge from {velocity_guess:+.4g} m/s ({found})")
+    if not (newton.stats()["success"] and left <= TOLERANCE and np.isfinite(v)):
+        raise NoSteadyState(f"at u_valve = {u_valve:.4g} V Newton found no steady state from {velocity_guess:+.4g} m/s ({found})")
     if not np.sign(v) == direction:
         raise NoSteadyState(f"at u_valve = {u_valve:.4g} V the zero-rate state moves the wrong way ({found}): no steady sliding")
     if not (act.P_atm < min(p_A, p_B) and max(p_A, p_B) < act.P_supply):
         raise NoSteadyState(
-            f"at u_valve = {u_valve:.4g} V the zero-rate state has a pressure outside ({act.P_atm:.4g}, {act.P_supply:.4g}) Pa ({found})"
+            f"at u_valve = {u_valve:.4g} V the zero-rate state needs a pressure at atmosphere or supply "
+            f"{act.P_atm:.4g}, {act.P_supply:.4g} Pa ({found}): no steady sliding"
         )
     return SteadyState(u_valve=u_valve, velocity=float(v), p_A=float(p_A), p_B=float(p_B))
 
