@@ -96,6 +96,17 @@ def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
         assert abs(net) < 1e-6 * lift
 
 
+def test_a_stuck_piston_is_no_steady_state(thesis):
+    # 5 N short of the lift (below the static 19 N), Newton from 1 cm/s lands on the sticking law's
+    # root: v ~ 1e-10 m/s, p_A at the supply less the leak's drop; the error says the piston sticks.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    stuck = dataclasses.replace(act, F_load=lift - 5.0 - act.mass_load * G)
+    with pytest.raises(NoSteadyState, match=r"6.09 V the zero-rate state is the piston stuck .* inside the friction clamp's "
+                                            r"rounding F_round = 0.05 N\): no steady sliding"):
+        steady_state(stuck, 6.09, 0.01)
+
+
 def test_bad_arguments_say_what_is_allowed(thesis):
     with pytest.raises(ValueError, match=r"u = -0.5 V: must be finite and > 0"):
         steady_kv(thesis, u=-0.5)

@@ -90,8 +90,8 @@ def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float,
     ------
     NoSteadyState
         When ``u_valve`` is inside the dead band, Newton does not converge (e.g. a load the
-        supply cannot lift), or it lands on a velocity of the other sign than the valve drives
-        or on a chamber at atmosphere or supply pressure.
+        supply cannot lift), or it lands on the piston stuck (stick-slip law: friction holds it,
+        ``M |v| / tau_stick <= F_round``) or on a velocity of the other sign than the valve drives.
     """
     u_valve = float(u_valve)
     centre = 5.0 + act.u_null
@@ -105,7 +105,9 @@ def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float,
         raise ValueError(f"velocity_guess = {velocity_guess!r} m/s: must have the sign {direction:+g} the valve at {u_valve:.4g} V drives")
     w = ca.SX.sym("w", 3)
     span = act.P_supply - act.P_atm
-    pressures = act.P_atm + span / (1.0 + ca.exp(-w[1:]))  # logistic: inside (atmosphere, supply)
+    # Logistic: inside (atmosphere, supply). A root cannot sit where it saturates in floating point:
+    # a chamber at supply or atmosphere has no flow in or out, so a moving piston changes its pressure.
+    pressures = act.P_atm + span / (1.0 + ca.exp(-w[1:]))
     s = ca.vertcat(act.stroke / 2.0, w[0], pressures)
     ds = actuator(act, friction=friction).ode(s, u_valve, act.P_supply, ca.DM.zeros(0, 1))[0]
     residual = ca.Function("zero_rates", [w], [ca.vertcat(ds[1] / 10.0, ds[2] / 1e6, ds[3] / 1e6)])
@@ -117,13 +119,14 @@ def steady_state(act: ActuatorParameters, u_valve: float, velocity_guess: float,
     found = f"v {v:.4g} m/s, p_A {p_A:.4g} Pa, p_B {p_B:.4g} Pa, residual {left:.2g}"
     if not (newton.stats()["success"] and left <= TOLERANCE and np.isfinite(v)):
         raise NoSteadyState(f"at u_valve = {u_valve:.4g} V Newton found no steady state from {velocity_guess:+.4g} m/s ({found})")
+    if friction == "stick-slip" and act.mass * abs(v) / act.tau_stick <= act.F_round:
+        raise NoSteadyState(
+            f"at u_valve = {u_valve:.4g} V the zero-rate state is the piston stuck ({found}: the sticking "
+            f"law's M |v| / tau_stick = {act.mass * abs(v) / act.tau_stick:.2g} N is inside the friction "
+            f"clamp's rounding F_round = {act.F_round:g} N): no steady sliding"
+        )
     if not np.sign(v) == direction:
         raise NoSteadyState(f"at u_valve = {u_valve:.4g} V the zero-rate state moves the wrong way ({found}): no steady sliding")
-    if not (act.P_atm < min(p_A, p_B) and max(p_A, p_B) < act.P_supply):
-        raise NoSteadyState(
-            f"at u_valve = {u_valve:.4g} V the zero-rate state needs a pressure at atmosphere or supply "
-            f"{act.P_atm:.4g}, {act.P_supply:.4g} Pa ({found}): no steady sliding"
-        )
     return SteadyState(u_valve=u_valve, velocity=float(v), p_A=float(p_A), p_B=float(p_B))
 
 
