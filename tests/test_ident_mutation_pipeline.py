@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from msplab import twin
-from msplab.identification import linearfit, nonlinear, pipeline, steps
+from msplab.identification import linearfit, nonlinear, pipeline, steady, steps
 from msplab.identification.fitting import FitReport
 from msplab.identification.logs import Log
 from msplab.models.linear import linear_model
@@ -244,16 +244,47 @@ def test_nonlinear_stage_options_and_start(recorded, thesis):
     # Identified: its actuator is the result's.
     assert result.params.actuator == recorded["nl_report"].params.actuator
     recorded["nonlinear"].clear()
-    pipeline.identify(log, thesis, nonlinear_budget=7.0, friction="stribeck", supply=6e5, substeps=2, nonlinear_seconds=None)
+    pipeline.identify(log, thesis, nonlinear_budget=7.0, friction="smooth", supply=6e5, substeps=2, nonlinear_seconds=None)
     options = recorded["nonlinear"][0][1]
     assert (options["budget"], options["friction"], options["supply"], options["substeps"], options["fit_seconds"]) == (
-        7.0, "stribeck", 6e5, 2, None)
+        7.0, "smooth", 6e5, 2, None)
     # Not identified, or without parameters: the linear stage's actuator stays.
     fitted = recorded["nl_report"].params
     for report in (FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, fit_percent_validation=10.0, params=fitted),
                    FitReport("nonlinear", {"a": 1.0}, {"a": 0.1})):
         recorded["nl_report"] = report
         assert pipeline.identify(log, thesis).params.actuator == thesis.actuator
+
+
+def test_nonlinear_stage_reports_the_models_steady_kv(recorded, monkeypatch, thesis):
+    # K_v per direction from the fitted set's steady state (steady.steady_kv) at the kept linear
+    # fit's offsets (start 1: V_hi 0.62, V_low 0.72 V) with the stage's friction law; both states
+    # in extra; no standard error (NaN, null in JSON); the fit's own estimates kept.
+    fitted = recorded["nl_report"].params
+    result = pipeline.identify(_random_log(), thesis, friction="smooth")
+    nl = result.stages[-1]
+    gain = steady.steady_kv(fitted, offsets=(0.62, 0.72), friction="smooth")
+    assert (nl.estimates["Kv_ext"], nl.estimates["Kv_ret"]) == (gain.Kv_ext, gain.Kv_ret)
+    assert nl.extra["steady_state"] == gain.to_dict() and nl.estimates["a"] == 1.0
+    assert np.isnan(nl.std["Kv_ext"]) and nl.to_dict()["Kv_ret_std"] is None
+    # The fitted set, those offsets and the friction law are what the solve is given (at 2 m/s the
+    # two laws' steady states agree to 1e-9, so the numbers alone do not show the law).
+    given, solve = [], steady.steady_kv
+    monkeypatch.setattr(steady, "steady_kv", lambda params, offsets, friction: given.append((params, offsets, friction)) or gain)
+    pipeline.identify(_random_log(), thesis, friction="smooth")
+    assert given == [(fitted, (0.62, 0.72), "smooth")]
+    monkeypatch.setattr(steady, "steady_kv", solve)
+    # A fitted dead band that covers the step: a warning saying so, no estimate.
+    wide = dataclasses.replace(fitted, actuator=dataclasses.replace(fitted.actuator, u_overlap=2.0))
+    recorded["nl_report"] = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, params=wide)
+    nl = pipeline.identify(_random_log(), thesis).stages[-1]
+    assert "Kv_ext" not in nl.estimates and "steady_state" not in nl.extra
+    assert nl.warnings == ["no K_v from the model's steady state: extending (u = 0.5 V past the offset 0.62 V): "
+                           "u_valve = 6.12 V is inside the model's dead band [2.913, 6.913] V: the valve is shut, "
+                           "the piston does not slide steadily"]
+    # No parameter set: the report as the fit gave it.
+    recorded["nl_report"] = bare = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1})
+    assert pipeline.identify(_random_log(), thesis).stages[-1] is bare
 
 
 def test_step_stage_offsets_and_kv_start_the_linear_stage(recorded, monkeypatch, thesis):

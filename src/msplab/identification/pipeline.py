@@ -10,7 +10,9 @@
 4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) with the valve's
    dead band free, started from the linear one (:func:`nonlinear_start`), with up to three
    starts while one fails, under one wall-time budget; the friction law is a choice and the
-   supply pressure is given, logged or fitted.
+   supply pressure is given, logged or fitted. Its report adds K_v per direction from the fitted
+   model's steady state at the linear stage's offsets (:func:`with_steady_kv`): the steady gain
+   a step log's short holds do not show where the chambers' slow mode outlasts them.
 
 What a log supports: a ramp log (valve moving away from 5 V in small monotone increments)
 gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 (and,
@@ -27,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from msplab.identification import linearfit, nonlinear, openloop, steps
+from msplab.identification import linearfit, nonlinear, openloop, steady, steps
 from msplab.identification.fitting import FitReport
 from msplab.identification.logs import Log, LogError
 from msplab.models.parameters import Parameters
@@ -139,6 +141,29 @@ def nonlinear_start(params: Parameters, prior: Parameters, linear: dict) -> Para
     ))
 
 
+def with_steady_kv(report: FitReport, linear: dict, friction: str) -> FitReport:
+    """The nonlinear ``report`` with K_v per direction from its fitted model's steady state.
+
+    :func:`msplab.identification.steady.steady_kv` of ``report.params`` at the linear estimates'
+    offsets ``linear["V_hi"]``, ``linear["V_low"]`` (V: those the identified set's friction
+    function uses): ``Kv_ext``, ``Kv_ret`` (m/(V s); no standard error, NaN) in the estimates and
+    both steady states in ``extra["steady_state"]``; where the model has no steady state there, a
+    warning saying why instead. A report without a parameter set is returned as it is.
+    """
+    if report.params is None:
+        return report
+    try:
+        gain = steady.steady_kv(report.params, offsets=(linear["V_hi"], linear["V_low"]), friction=friction)
+    except steady.NoSteadyState as err:
+        return dataclasses.replace(report, warnings=[*report.warnings, f"no K_v from the model's steady state: {err}"])
+    return dataclasses.replace(
+        report,
+        estimates={**report.estimates, "Kv_ext": gain.Kv_ext, "Kv_ret": gain.Kv_ret},
+        std={**report.std, "Kv_ext": float("nan"), "Kv_ret": float("nan")},
+        extra={**report.extra, "steady_state": gain.to_dict()},
+    )
+
+
 def identify(
     log: Log,
     params: Parameters,
@@ -232,6 +257,7 @@ def identify(
             friction=friction, supply=supply, fit_mass=False, substeps=substeps, starts=3,
             fit_seconds=nonlinear_seconds,
         )
+        nl = with_steady_kv(nl, lin, friction)
         stages.append(nl)
         if nl.params is not None and nl.identified:
             out = dataclasses.replace(out, actuator=nl.params.actuator)
