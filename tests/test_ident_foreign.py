@@ -324,22 +324,24 @@ def test_nonlinear_steady_state_kv_within_5_percent(name):
     # its own equations at zero acceleration and pressure rates), at the key's openings: the
     # chamber model fitted across the log holds the steady velocity the 0.4-1 s holds of the step
     # log cannot show (test_step_log_kv_within_5_percent). Measured SMALL 0.4476 / 0.3857 against
-    # 0.4390 / 0.3828 (+1.9 / +0.8 %, fit converged, validation 97 %); HEAVY 0.7147 / 0.6194 against
-    # 0.7260 / 0.6178 (-1.6 / +0.3 %) from a fit that is NOT identified (IPOPT at its iteration
-    # limit, supply 9.3 bar against 8.5: test_auto_nonlinear_on_random_log): the steady gain is
-    # better determined than the supply.
+    # 0.4390 / 0.3828 (+1.9 / +0.8 %, fit converged, validation 97 %); HEAVY, whose fit has a biased
+    # supply (test_auto_nonlinear_on_random_log) and on this loaded machine stops at its 300 s wall
+    # budget: 0.7048 / 0.6232 against 0.7260 / 0.6178 (-2.9 / +0.9 %; 362 iterations, supply
+    # 10.1 bar against 8.5, not identified), and -1.6 / +0.3 % from the 879-iteration fit before
+    # the Hessian switch (supply 9.3 bar): the steady gain is better determined than the supply.
     nl = _random_log_identified(name).stages[-1]
     offsets, (kv_ext, kv_ret) = _keys(name)
     gain = steady.steady_kv(nl.params, offsets=offsets, friction=nl.extra["friction"])
     assert gain.Kv_ext == pytest.approx(kv_ext, rel=0.05)
     assert gain.Kv_ret == pytest.approx(kv_ret, rel=0.05)
-    # At the linear stage's offsets (the pipeline's: SMALL 0.602 / 0.600 V, HEAVY 0.703 / 0.710 V
-    # against the keys' 0.615 / 0.650 and 0.728 / 0.806) the model's steady velocity is the rig's
-    # own there to 5 % too (measured within 0.4-1.7 %); its K_v there differs from the key by what
-    # the offsets miss (down to -20 % retracting on HEAVY).
-    at_linear = steady.steady_kv(nl.params, friction=nl.extra["friction"])
-    for s in (at_linear.extending, at_linear.retracting):
-        assert s.velocity == pytest.approx(plants.steady_state(SPECS[name], s.u_valve, s.velocity)[0], rel=0.05)
+    # The pipeline's own estimate is at the linear stage's offsets (SMALL 0.602 / 0.600 V, HEAVY
+    # 0.703 / 0.710 V against the keys' 0.615 / 0.650 and 0.728 / 0.806): there the model's steady
+    # velocity is the rig's own to 5 % too (measured within 0.2-3.1 %); its K_v there differs from
+    # the key by what those offsets miss (down to -20 % retracting on HEAVY).
+    lin = _random_log_identified(name).stages[0].estimates
+    for d, sign, level in (("ext", 1, 5 + lin["V_hi"] + 0.5), ("ret", -1, 5 - lin["V_low"] - 0.5)):
+        rig = plants.steady_state(SPECS[name], level, sign * 0.5 * nl.estimates[f"Kv_{d}"])[0]
+        assert nl.estimates[f"Kv_{d}"] == pytest.approx(sign * rig / 0.5, rel=0.05)
 
 
 def test_cli_auto_every_cylinder_saves_each_ones_offsets(tmp_path, capsys):
