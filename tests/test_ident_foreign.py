@@ -17,11 +17,11 @@ import pytest
 
 import plants
 from msplab.cli import main
-from msplab.identification import experiments, nonlinear, openloop, pipeline, steps
+from msplab.identification import experiments, nonlinear, openloop, pipeline, steady, steps
 from msplab.identification.fitting import OVER_BUDGET
 from msplab.identification.logs import Log, LogError, write_log
 from msplab.models.linear import linear_model
-from msplab.models.parameters import load_json
+from msplab.models.parameters import load_json, preset
 from msplab.platform.controller import make_controller
 
 SPECS = {"small": plants.SMALL, "heavy": plants.HEAVY}
@@ -289,6 +289,16 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
     assert report.solve_time < 30.0
 
 
+@functools.lru_cache(maxsize=None)
+def _random_log_identified(name):
+    """The pipeline on a 20 s random control input through the rig's key offsets (5.2.3); the rig's
+    geometry, mass and load are given (what a user knows), valve, friction and supply are not."""
+    spec = SPECS[name]
+    plant, (V_hi, V_low), _ = _plant(name)
+    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
+    return pipeline.identify(log, plants.user_prior(spec, preset("thesis")), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
+
+
 @pytest.mark.heavy
 @pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.xfail(strict=True, reason=(
     "on the Stribeck rig the nonlinear fit converges over its 15 s window but to a biased supply: the first start "
@@ -297,19 +307,41 @@ def test_nonlinear_stops_at_its_time_budget(thesis):
     "all), held-out validation 93.5 %, identified, but supply 9.30 bar against 8.5 (+9.4 %; the test asks 3 %), "
     "F_static 129 N against the rig's 70: the model's valve and friction laws are not the rig's (ISO 6358, "
     "regularised Stribeck), so the fit's optimum is biased; before the Hessian switch: 3 x 300 iterations, 9.31 bar")))])
-def test_auto_nonlinear_on_random_log(name, thesis):
-    # A 20 s random control input through the rig's ramp offsets (5.2.3); the rig's geometry,
-    # mass and load are given (what a user knows), valve, friction and supply are not.
+def test_auto_nonlinear_on_random_log(name):
     spec = SPECS[name]
-    plant, (V_hi, V_low), _ = _plant(name)
-    log = experiments.run(experiments.random_control(20.0, V_hi, V_low, amplitude=0.6, seed=5, stroke=spec.stroke), plant, stroke=spec.stroke)
-    result = pipeline.identify(log, plants.user_prior(spec, thesis), stroke=spec.stroke, nonlinear_budget=300.0, substeps=2)
-    linear, nl = result.stages
+    linear, nl = _random_log_identified(name).stages
     assert nl.method == "nonlinear" and nl.extra["valve_dead_band_fitted"] and nl.extra["supply"] == "fitted"
     assert nl.fit_percent_validation >= 90.0
     assert nl.identified, nl.reasons
     # The supply pressure is the rig's (5 bar), not the prior's 7 bar.
     assert nl.estimates["P_supply"] == pytest.approx(spec.supply, rel=0.03)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_nonlinear_steady_state_kv_within_5_percent(name):
+    # K_v from the steady state of the nonlinear model fitted to the random log (steady.steady_kv:
+    # its own equations at zero acceleration and pressure rates), at the key's openings: the
+    # chamber model fitted across the log holds the steady velocity the 0.4-1 s holds of the step
+    # log cannot show (test_step_log_kv_within_5_percent). Measured SMALL 0.4476 / 0.3857 against
+    # 0.4390 / 0.3828 (+1.9 / +0.8 %, fit converged, validation 97 %); HEAVY, whose fit has a biased
+    # supply (test_auto_nonlinear_on_random_log) and on this loaded machine stops at its 300 s wall
+    # budget: 0.7048 / 0.6232 against 0.7260 / 0.6178 (-2.9 / +0.9 %; 362 iterations, supply
+    # 10.1 bar against 8.5, not identified), and -1.6 / +0.3 % from the 879-iteration fit before
+    # the Hessian switch (supply 9.3 bar): the steady gain is better determined than the supply.
+    nl = _random_log_identified(name).stages[-1]
+    offsets, (kv_ext, kv_ret) = _keys(name)
+    gain = steady.steady_kv(nl.params, offsets=offsets, friction=nl.extra["friction"])
+    assert gain.Kv_ext == pytest.approx(kv_ext, rel=0.05)
+    assert gain.Kv_ret == pytest.approx(kv_ret, rel=0.05)
+    # The pipeline's own estimate is at the linear stage's offsets (SMALL 0.602 / 0.600 V, HEAVY
+    # 0.703 / 0.710 V against the keys' 0.615 / 0.650 and 0.728 / 0.806): there the model's steady
+    # velocity is the rig's own to 5 % too (measured within 0.2-3.1 %); its K_v there differs from
+    # the key by what those offsets miss (down to -20 % retracting on HEAVY).
+    lin = _random_log_identified(name).stages[0].estimates
+    for d, sign, level in (("ext", 1, 5 + lin["V_hi"] + 0.5), ("ret", -1, 5 - lin["V_low"] - 0.5)):
+        rig = plants.steady_state(SPECS[name], level, sign * 0.5 * nl.estimates[f"Kv_{d}"])[0]
+        assert nl.estimates[f"Kv_{d}"] == pytest.approx(sign * rig / 0.5, rel=0.05)
 
 
 def test_cli_auto_every_cylinder_saves_each_ones_offsets(tmp_path, capsys):
