@@ -79,6 +79,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     ),
     "identification/linearfit.py": ("tests/test_ident_mutation_linearfit.py",),
     "identification/pipeline.py": ("tests/test_ident_mutation_pipeline.py",),
+    "identification/steady.py": ("tests/test_ident_steady.py",),
     "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py", "tests/test_ident_residual_correlation.py"),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
