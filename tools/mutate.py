@@ -79,7 +79,11 @@ TARGETS: dict[str, tuple[str, ...]] = {
     ),
     "identification/linearfit.py": ("tests/test_ident_mutation_linearfit.py",),
     "identification/pipeline.py": ("tests/test_ident_mutation_pipeline.py",),
-    "identification/nonlinear.py": ("tests/test_ident_mutation_nonlinear.py", "tests/test_ident_residual_correlation.py"),
+    # with the check that the fit hands shooting_fit its Hessian and tolerance (one 3 s fit)
+    "identification/nonlinear.py": (
+        "tests/test_ident_mutation_nonlinear.py", "tests/test_ident_residual_correlation.py",
+        "tests/test_ident_hessian_switch.py::test_the_nonlinear_fit_uses_the_switch_and_its_tolerance",
+    ),
 }
 """Module (under ``src/msplab``) -> the test files that cover it (pytest arguments)."""
 
