@@ -530,7 +530,7 @@ def test_a_prior_value_near_zero_is_scaled_by_its_floor(far_log, far, monkeypatc
     # variables are in units of SCALE_FLOOR (10 N s/m, 1 N, 0.1 V), so their bounds are the
     # BOUNDS over those units. (Scaled by 1e-12 instead, the zero-beta fit of
     # test_a_zero_prior_value_moves_from_its_floor_scale reaches the same optimum in 53
-    # iterations instead of 21: measured.)
+    # iterations instead of 21: measured at d3c2bcb, with the Gauss-Newton Hessian alone.)
     a = dataclasses.replace(far.actuator, beta=0.0, F_coulomb=0.4, u_null=0.0)
     got = _problem(monkeypatch, far_log, dataclasses.replace(far, actuator=a), valve=True)
     names = nonlinear.FREE + nonlinear.VALVE
