@@ -240,14 +240,14 @@ def test_defaults_are_the_documented_ones(far_log, thesis):
     assert fitted.extra["rounding_N"] == nonlinear.ROUNDING == 0.5
     assert len(fitted.extra["starts"]) == 1 and fitted.iterations == 1
     assert fitted.extra["budget_s"] == 120.0
-    # This one iterate has F_coulomb above F_static: no valid parameter set, and a warning
-    # naming the estimates.
+    # This one iterate has F_coulomb above F_static: no valid parameter set, and a reason it is
+    # not identified naming the estimates (a fit that returns no parameter set is not a result).
     e = fitted.estimates
     assert e["F_coulomb"] > e["F_static"] and fitted.params is None
     assert (
         f"the estimates (F_coulomb {e['F_coulomb']:.3g} N, F_static {e['F_static']:.3g} N, mass {e['mass']:.3g} kg) "
         "do not form a valid parameter set: no parameter set returned"
-    ) in fitted.warnings
+    ) in fitted.reasons and not fitted.identified
     # The same iterate as with the documented values given (the pressure weight 2 kPa).
     given = nonlinear.fit_nonlinear(
         far_log, thesis, max_iter=1, substeps=5, pressure_sigma=2000.0, budget=120.0, starts=1, rounding=0.5,

@@ -240,7 +240,9 @@ def fit_nonlinear(
     -------
     FitReport
         ``Cv`` (m/V), ``F_static``, ``F_coulomb`` (N), ``beta`` (N s/m), ``mass`` (kg), ``pA0``,
-        ``pB0`` (Pa) with standard errors; ``params`` with the estimates in ``actuator``.
+        ``pB0`` (Pa) with standard errors; ``params`` with the estimates in ``actuator``, or None
+        (and not identified, the reason in ``problems``) where F_coulomb > F_static or the mass is
+        not above the load's.
     """
     if not (np.isfinite(rounding) and rounding > 0):
         raise ValueError(f"rounding = {rounding!r} N: must be finite and > 0")
@@ -354,6 +356,7 @@ def fit_nonlinear(
     est = dict(zip(names_theta, map(float, theta)))
     mass = est.get("mass", act.mass)
     fitted = None
+    problems = solver_problems(sol.status, iterations)
     if est["F_coulomb"] <= est["F_static"] and mass > act.mass_load:
         changes = {n: v for n, v in est.items() if n not in ("mass",)}
         changes["mass_piston"] = mass - act.mass_load
@@ -363,7 +366,7 @@ def fit_nonlinear(
             params, actuator=dataclasses.replace(act, **changes), name=f"nonlinear fit of {log.source}"
         )
     else:
-        warnings.append(
+        problems.append(
             f"the estimates (F_coulomb {est['F_coulomb']:.3g} N, F_static {est['F_static']:.3g} N, mass {mass:.3g} kg) "
             "do not form a valid parameter set: no parameter set returned"
         )
@@ -380,7 +383,7 @@ def fit_nonlinear(
         params=fitted,
         bounds={n: BOUNDS[n] for n in names_theta},
         status=sol.status,
-        problems=solver_problems(sol.status, iterations),
+        problems=problems,
         extra={
             "substeps": substeps, "friction": friction, "rounding_N": float(rounding),
             "valve_dead_band_fitted": bool(valve),
