@@ -398,7 +398,10 @@ def test_approach_fit_is_the_least_squares_of_its_model(noise):
     assert np.all(np.abs(got - want) < 0.01 * want_se)
     assert got_se == pytest.approx(want_se, rel=3e-4)
     if noise == 0:
-        assert np.abs(got - np.r_[0.1, 0.2, 0.3, shape]).max() < 1e-8 and fit.rms < 1e-12
+        # noise-free: the truth, to where least_squares stops (gtol 1e-8; a millionth of each
+        # standard error) and a residual a millionth of the encoder's quantisation
+        assert np.all(np.abs(got - np.r_[0.1, 0.2, 0.3, shape]) < 1e-6 * got_se)
+        assert fit.rms < 1e-6 * ENCODER_STEP / np.sqrt(12.0)
     else:
         assert fit.rms == pytest.approx(np.sqrt(np.mean((y - _approach_model(t, *popt)) ** 2)), rel=1e-8)
 

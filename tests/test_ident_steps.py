@@ -44,16 +44,28 @@ class SlowModePlant:
         return np.array([np.round(x / plants.ENCODER) * plants.ENCODER])
 
 
-@pytest.mark.parametrize("shape", [(25.0, 0.5, 0.15, 0.6, 0.03), (10.0, 1.0, -0.3, 2.0, 0.0), (40.0, 2.5, 0.4, 0.05, 0.1)])
+@pytest.mark.parametrize(
+    "shape",
+    [
+        (25.0, 0.5, 0.15, 0.6, 0.03),  # distinct poles: a complex pair and -1/tau
+        (40.0, 2.5, 0.4, 0.05, 0.1),  # distinct real poles, a fast slow mode
+        (10.0, 1.0, -0.3, 2.0, 0.0),  # double pole (zeta = 1), the slow mode from above
+        (20.0, 1.25, 0.2, 0.1, 0.0),  # double pole: -1/tau on the overdamped pair's slow root (-10)
+        (20.0, 1.25, 0.2, 0.025, 0.05),  # double pole: -1/tau on its fast root (-40)
+        (10.0, 1.0, 0.3, 0.1, 0.02),  # triple pole (zeta = 1, tau = 1 / w_n)
+        (2.0, 1.0, 0.9, 0.5, 0.0),  # triple pole, slow
+        (20.0, 1.0 + 1e-6, 0.2, 0.05 * (1.0 + 1e-6), 0.0),  # three poles within 1e-6 w_n
+    ],
+)
 def test_unit_response_is_the_step_response_of_its_transfer_function(shape):
-    # Partial fractions against scipy.signal's own simulation of G(s)/s (underdamped, critically
-    # damped with a slow mode from above, overdamped with a fast slow mode; with dead times).
+    # Partial fractions against scipy.signal's own simulation of G(s)/s (its state-space matrix
+    # exponential), to 1e-9 of the response's range whether the poles coincide or not.
     wn, zeta, a, tau, delay = shape
     t = np.linspace(0.0, 1.5, 151)
     num = np.array([(1 - a) * tau, 1.0]) * wn**2
     den = np.polymul(np.polymul([tau, 1.0], [1.0, 2 * zeta * wn, wn**2]), [1.0, 0.0])
     _, h = signal.step(signal.lti(num, den), T=t)
-    assert np.abs(steps.unit_response(t + delay, *shape) - h).max() < 1e-6 * h.max()
+    assert np.abs(steps.unit_response(t + delay, *shape) - h).max() < 1e-9 * np.ptp(h)
     assert np.all(steps.unit_response(np.linspace(0.0, delay, 5), *shape) == 0.0)
 
 

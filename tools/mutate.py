@@ -72,7 +72,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/test_ident_mutation_nonlinear.py::test_recovers_the_twin_within_its_errors",
     ),
     "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
-    # with unit_response against scipy.signal's step response (the coinciding poles of zeta = 1)
+    # with unit_response against scipy.signal's step response (distinct, double and triple poles)
     "identification/steps.py": (
         "tests/test_ident_mutation_steps.py",
         "tests/test_ident_steps.py::test_unit_response_is_the_step_response_of_its_transfer_function",

@@ -258,6 +258,45 @@ _SHAPE_LOW = np.array([2.0, 0.05, -1.0, TAU_RANGE[0], 0.0])
 _SHAPE_HIGH = np.array([200.0, 5.0, 0.9, TAU_RANGE[1], 0.3])
 
 
+def _phi1(z: np.ndarray) -> np.ndarray:
+    """``(e^z - 1) / z`` of complex ``z`` (1 at z = 0), without the cancellation of ``e^z - 1`` near 0."""
+    zero = z == 0
+    z = np.where(zero, 1.0, z)
+    return np.where(zero, 1.0, np.expm1(z) / z)
+
+
+_SERIES_TERMS = 18
+"""Terms of the Taylor series of the exponential's second divided difference over nodes closer
+than 1 / s: the remainder, at most sum_{k >= 18} (k + 1) / (k + 2)! < 1e-17, is below the rounding
+of the sum (about 1/2)."""
+
+
+def _exp_divided_differences(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Divided differences ``e[x2]``, ``e[x1, x2]``, ``e[x0, x1, x2]`` of ``e(p) = exp(p s)`` over the nodes ``x``
+    (1/s, complex, any of them coinciding; ``x1``, ``x2`` must be the farthest pair) at times ``s`` (s >= 0).
+
+    By the Hermite-Genocchi formula, with ``d_i = (x_i - x0) s``: ``e[x1, x2] = s e^(x1 s) phi1((x2 - x1) s)``
+    and ``e[x0, x1, x2] = s^2 e^(x0 s) F`` with ``F = (phi1(d2) - phi1(d1)) / (d2 - d1)`` where
+    ``|d2 - d1| >= 1`` (rounding error at most that of the phi1 values, |d2 - d1| being the largest
+    distance), else its Taylor series ``F = sum_k h_k(d1, d2) / (k + 2)!`` (``h_k``: the sum of
+    ``d1^i d2^(k - i)``; every ``|d_i| < 1`` there).
+    """
+    x0, x1, x2 = x
+    d1, d2 = (x1 - x0) * s, (x2 - x0) * s
+    far = np.abs(d2 - d1) >= 1.0
+    F = np.empty(len(s), complex)
+    F[far] = (_phi1(d2[far]) - _phi1(d1[far])) / (d2[far] - d1[far])
+    a, b = d1[~far], d2[~far]
+    h, power, total, factorial = np.ones_like(a), np.ones_like(a), np.zeros_like(a), 2.0
+    for k in range(_SERIES_TERMS):
+        total += h / factorial
+        power = power * a
+        h = b * h + power  # h_(k+1)(a, b) = b h_k(a, b) + a^(k+1)
+        factorial *= k + 3
+    F[~far] = total
+    return np.exp(x2 * s), s * np.exp(x1 * s) * _phi1((x2 - x1) * s), s**2 * np.exp(x0 * s) * F
+
+
 def unit_response(t: np.ndarray, wn: float, zeta: float, slow_fraction: float, tau: float, delay: float) -> np.ndarray:
     """Position (m) at times ``t`` (s) after a unit step of velocity demand at t = 0.
 
@@ -265,19 +304,26 @@ def unit_response(t: np.ndarray, wn: float, zeta: float, slow_fraction: float, t
     w_n^2))`` (unit steady gain) after a dead time ``delay`` (s): a fast second-order mode and a
     slow first-order one carrying the fraction ``a`` of the steady velocity (a > 0 approaches it
     from below, a < 0 from above). The position ``G(s)/s^2`` in partial fractions,
-    ``h(t) = t - a tau - 2 zeta / w_n + sum_i r_i exp(p_i t)`` over the three poles ``p_i`` of
-    G (coinciding poles are moved apart by 1e-7 w_n, far below what a fit resolves).
+    ``h(t) = t - a tau - 2 zeta / w_n + f[p0, p1, p2]``: the sum over the three poles ``p_i`` of G of
+    their residues ``r_i exp(p_i t)`` is the second divided difference of ``f(p) = g(p) exp(p t)``,
+    ``g(p) = w_n^2 ((1 - a) / p + 1 / (tau p^2))``, over them. By Leibniz's rule that is
+    ``g[p0] e[p0, p1, p2] + g[p0, p1] e[p1, p2] + g[p0, p1, p2] e[p2]``, ``g``'s divided differences in
+    closed form (of 1/p: ``(-1)^k / (p0 ... pk)``; of 1/p^2: that times ``1/p0 + ... + 1/pk``) and the
+    exponential's by :func:`_exp_divided_differences`: no difference of nearly equal terms, so
+    coinciding poles (zeta = 1, and tau = 1 / w_n with it, or a root of an overdamped pair at
+    -1 / tau) need no special case.
     """
     root = np.sqrt(complex(zeta**2 - 1.0))
-    poles = np.array([-1.0 / tau, wn * (-zeta + root), wn * (-zeta - root)], complex)
-    for i in (1, 2):
-        if np.abs(poles[i] - poles[:i]).min() < 1e-7 * wn:
-            poles[i] += 1e-7 * wn * i
-    numerator = wn**2 * ((1.0 - slow_fraction) * tau * poles + 1.0)
-    spread = np.array([np.prod(np.delete(poles[i] - poles, i)) for i in range(3)])
-    residues = numerator / (poles**2 * tau * spread)
+    poles = np.array([-1.0 / tau, wn * (-zeta + root), wn * (-zeta - root)])
+    gaps = [abs(poles[1] - poles[2]), abs(poles[0] - poles[2]), abs(poles[0] - poles[1])]
+    first = int(np.argmax(gaps))  # the node off the farthest pair
+    p0, p1, p2 = poles[[first, *(i for i in range(3) if i != first)]]
+    inverse = (1.0 / p0, -1.0 / (p0 * p1), 1.0 / (p0 * p1 * p2))
+    sums = (1.0 / p0, 1.0 / p0 + 1.0 / p1, 1.0 / p0 + 1.0 / p1 + 1.0 / p2)
+    g = [wn**2 * (1.0 - slow_fraction + sk / tau) * ik for ik, sk in zip(inverse, sums)]
     s = np.maximum(np.asarray(t, float) - delay, 0.0)
-    h = s - slow_fraction * tau - 2.0 * zeta / wn + (residues[None, :] * np.exp(np.outer(s, poles))).sum(axis=1).real
+    e2, e12, e012 = _exp_divided_differences(np.array([p0, p1, p2]), s)
+    h = s - slow_fraction * tau - 2.0 * zeta / wn + (g[0] * e012 + g[1] * e12 + g[2] * e2).real
     return np.where(s > 0.0, h, 0.0)
 
 
