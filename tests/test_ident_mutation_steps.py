@@ -486,3 +486,105 @@ def test_window_means_where_the_approach_fit_fails():
     warnings = []
     st._steady_velocities(t, y, mine, "ret", warnings)
     assert "mm) and do not fix their steady velocities (median standard error " in warnings[0]
+
+
+def test_window_floor_and_start_step_at_10_hz():
+    # At 10 Hz MIN_STEADY (0.3 s) rounds to 3 samples: the floor of 6 samples holds instead, and
+    # the start moves on one sample at a time (50 ms rounds to none).
+    t = np.arange(6) * 0.1
+    first, v, _, resid = st.steady_window(t, 0.5 + 0.1 * t, 1.2)
+    assert first == 0 and v == pytest.approx(0.1, rel=1e-9) and len(resid) == 6
+    assert st.steady_window(t[:5], 0.5 + 0.1 * t[:5], 1.2) == "not steady"
+    # The first sample 5 cm short of the line: its third's slope is 0.6 m/s against 0.1; from the
+    # next sample on the samples are the line, 7 of them.
+    t = np.arange(8) * 0.1
+    y = 0.5 + 0.1 * t
+    y[0] -= 0.05
+    first, v, _, resid = st.steady_window(t, y, 1.2)
+    assert first == 1 and v == pytest.approx(0.1, rel=1e-9) and len(resid) == 7
+
+
+def test_travel_and_span_to_the_last_sample():
+    # 8.05 encoder counts from the first to the last of 31 samples (0.3 s): moving, and the window
+    # is all of it; to the last but one sample, or from the second, it is 7.8 counts.
+    t = np.arange(31) * 0.01
+    y = 0.6 + 8.05 * ENCODER_STEP * t / t[-1]
+    out = st.steady_window(t, y, 1.2)
+    assert not isinstance(out, str), out
+    first, v, _, resid = out
+    assert first == 0 and len(resid) == 31 and v * t[-1] == pytest.approx(8.05 * ENCODER_STEP, rel=1e-9)
+
+
+def _in_thirds(slopes, n=90, dt=0.01, y0=0.5):
+    """(t s, y m) of a piecewise line at 100 Hz: the slope slopes[i] (m/s) over the i-th n/3 samples."""
+    rate = np.repeat(slopes, n // 3)
+    return np.arange(n) * dt, y0 + np.r_[0.0, np.cumsum(rate[1:] * dt)]
+
+
+def _thirds_spread(t, y):
+    """(spread of the thirds' slopes, allowance) by numpy's polyfit, each third a line to within
+    the encoder's quantisation so that its slope's standard error is count / sqrt(12 Sxx)."""
+    cut = [0, len(t) // 3, 2 * len(t) // 3, len(t)]
+    v = np.array([np.polyfit(t[a:b], y[a:b], 1)[0] for a, b in zip(cut[:-1], cut[1:])])
+    se = np.array([ENCODER_STEP / np.sqrt(12 * np.sum((t[a:b] - t[a:b].mean()) ** 2)) for a, b in zip(cut[:-1], cut[1:])])
+    return np.ptp(v), st.STEADY_CHANGE * abs(v.mean()) + 2.0 * np.sqrt(np.sum(se**2))
+
+
+def test_window_thirds_known_by_hand():
+    se = ENCODER_STEP / np.sqrt(12 * np.sum((np.arange(30) * 0.01 - 0.145) ** 2))  # a third's slope error
+    # The last third 1 % plus 2.5 of the thirds' combined standard errors faster: not steady from
+    # the switch (an allowance of 3 would pass it).
+    v = 0.05
+    t, y = _in_thirds([v, v, v + (0.01 * v + 2.5 * np.sqrt(3) * se) / (1 - 0.01 / 3)])
+    spread, allowed = _thirds_spread(t, y)
+    assert spread == pytest.approx(0.01 * (v + spread / 3) + 2.5 * np.sqrt(3) * se, rel=1e-6) and spread > 1.1 * allowed
+    assert st.steady_window(t, y, 1.2)[0] > 0
+    # The last third twice as fast: only the start at it (0.6 s, its 30 samples) is steady; the
+    # first two thirds alone would pass from the switch.
+    t = np.arange(90) * 0.01
+    y = 0.5 + np.where(t < 0.595, 0.1 * t, 0.06 + 0.2 * (t - 0.6))
+    first, v_line, _, resid = st.steady_window(t, y, 1.2)
+    assert first == 60 and v_line == pytest.approx(0.2, rel=1e-9) and len(resid) == 30
+    # The first third slower by the allowance plus 0.2 mm/s, its first sample 0.5 mm low (within
+    # the encoder's quantisation of its line): that sample pulls the third's slope within the
+    # allowance (the thirds start at the window's first sample), so steady from the switch.
+    t, y = _in_thirds([v - (0.01 * v + 2 * np.sqrt(3) * se) - 2e-4, v, v])
+    y[0] -= 5e-4
+    spread, allowed = _thirds_spread(t, y)
+    assert spread < 0.95 * allowed
+    assert st.steady_window(t, y, 1.2)[0] == 0
+    # Each third the same zigzag (15 samples at 5 cm/s, 15 at 7 cm/s): the thirds' slopes are
+    # equal, so steady from the switch (quarters would not be: their slopes differ).
+    rate = np.tile(np.r_[np.full(15, 0.05), np.full(15, 0.07)], 3)
+    t, y = np.arange(90) * 0.01, 0.5 + np.r_[0.0, np.cumsum(rate[1:] * 0.01)]
+    first, v_line, _, _ = st.steady_window(t, y, 1.2)
+    assert first == 0 and v_line == pytest.approx(np.polyfit(t, y, 1)[0], rel=1e-12)
+
+
+STEP_KEYS = ["t0_s", "duration_s", "u_valve_V", "status", "velocity", "velocity_std", "velocity_inf",
+             "velocity_inf_std", "steady_from_s", "u", "Kv"]
+
+
+def test_a_step_moving_against_its_valve_is_in_no_direction():
+    # Three extending steps and a retracting valve (4.2 V) whose piston moves out at 0.1 m/s (a
+    # load pulling it): steady, but neither an extending step (its valve) nor a retracting one (its
+    # motion), so it has no u and no K_v; with no retracting step V_low cannot be read.
+    holds = _holds([0.3, 0.5, 0.7]) + [(4.2, 0.8, 0.1)]
+    report = st.fit_steps(step_log(holds, x0=0.1), V_hi=V_HI)
+    dicts = report.extra["steps"]
+    assert [list(s) for s in dicts] == [STEP_KEYS] * 4
+    odd = dicts[-1]
+    assert odd["status"] == "steady" and odd["velocity"] == pytest.approx(0.1, rel=st.STEADY_CHANGE)
+    assert odd["u"] is None and odd["Kv"] is None and odd["velocity_inf"] is None
+    assert "V_low not read off the steps: 0 moving step(s): need two to place the 2.5 cm/s offset" in report.warnings
+    # The extending steps' K_v: their own (0.6 + 0.1 u), from the steady velocities they head to
+    # (each within three of its standard errors of the design) or their window means.
+    fit = report.extra["approach"]["ext"]
+    for s, u in zip(dicts[:3], (0.3, 0.5, 0.7)):
+        assert s["u"] == pytest.approx(u, abs=1e-12)
+        assert abs(s["velocity_inf"] - kv_design(u, 0.6, 0.1)) < 3 * s["velocity_inf_std"]
+        used = s["velocity_inf"] if fit["velocity"] == "steady" else s["velocity"]
+        assert s["Kv"] == pytest.approx(used / u, rel=1e-12)
+    named = [w for w in report.warnings if "is read from the windows' mean velocities" in w]
+    assert [w.startswith("the ext steps' responses ") and "K_v_ext is read" in w for w in named] == (
+        [True] if fit["velocity"] == "window mean" else [])
