@@ -588,3 +588,13 @@ def test_a_step_moving_against_its_valve_is_in_no_direction():
     named = [w for w in report.warnings if "is read from the windows' mean velocities" in w]
     assert [w.startswith("the ext steps' responses ") and "K_v_ext is read" in w for w in named] == (
         [True] if fit["velocity"] == "window mean" else [])
+
+
+def test_residual_named_in_millimetres():
+    # 2 cm of noise: the residual printed in mm to 0.01 mm, 20 mm (a factor 1.001 would show).
+    t, y, mine = _model_steps([0.1, 0.2, 0.3], noise=0.02)
+    warnings = []
+    _, _, summary = st._steady_velocities(t, y, mine, "ext", warnings)
+    assert summary["rms_m"] > 0.01
+    assert warnings[0].startswith(f"the ext steps' responses do not follow one linear response (rms "
+                                  f"{1e3 * summary['rms_m']:.2f} mm against the encoder's 0.11 mm)")
