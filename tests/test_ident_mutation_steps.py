@@ -165,6 +165,7 @@ def test_kv_curve_at_half_a_volt():
     assert report.extra["steps"][1]["u"] == pytest.approx(-0.3)
 
 
+@pytest.mark.filterwarnings("error")  # one step in a direction: no spread computed, so no numpy warning of 0 degrees of freedom
 def test_few_steps_give_their_mean():
     report = st.fit_steps(step_log(_holds([0.5, -0.5, 0.5], a=0.6, b=0.0)), V_HI, V_LOW)
     e, s = report.estimates, report.std

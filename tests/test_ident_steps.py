@@ -57,6 +57,7 @@ class SlowModePlant:
         (20.0, 1.0 + 1e-6, 0.2, 0.05 * (1.0 + 1e-6), 0.0),  # three poles within 1e-6 w_n
     ],
 )
+@pytest.mark.filterwarnings("error")  # no 0/0 at coinciding poles (a RuntimeWarning to the fit)
 def test_unit_response_is_the_step_response_of_its_transfer_function(shape):
     # Partial fractions against scipy.signal's own simulation of G(s)/s (its state-space matrix
     # exponential), to 1e-9 of the response's range whether the poles coincide or not.
