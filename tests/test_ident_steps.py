@@ -48,6 +48,7 @@ class SlowModePlant:
     "shape",
     [
         (25.0, 0.5, 0.15, 0.6, 0.03),  # distinct poles: a complex pair and -1/tau
+        (20.0, 0.9, 0.15, 0.6, 0.03),  # distinct: -1/tau farther from the pair than its two poles apart
         (40.0, 2.5, 0.4, 0.05, 0.1),  # distinct real poles, a fast slow mode
         (10.0, 1.0, -0.3, 2.0, 0.0),  # double pole (zeta = 1), the slow mode from above
         (20.0, 1.25, 0.2, 0.1, 0.0),  # double pole: -1/tau on the overdamped pair's slow root (-10)
