@@ -53,6 +53,8 @@ class SlowModePlant:
         (10.0, 1.0, -0.3, 2.0, 0.0),  # double pole (zeta = 1), the slow mode from above
         (20.0, 1.25, 0.2, 0.1, 0.0),  # double pole: -1/tau on the overdamped pair's slow root (-10)
         (20.0, 1.25, 0.2, 0.025, 0.05),  # double pole: -1/tau on its fast root (-40)
+        # double pole: -1/tau on the slow root of a barely overdamped pair (-12.8; the fast one -31.2)
+        (20.0, 1.1, 0.2, 1.0 / (20.0 * (1.1 - np.sqrt(0.21))), 0.0),
         (10.0, 1.0, 0.3, 0.1, 0.02),  # triple pole (zeta = 1, tau = 1 / w_n)
         (2.0, 1.0, 0.9, 0.5, 0.0),  # triple pole, slow
         (20.0, 1.0 + 1e-6, 0.2, 0.05 * (1.0 + 1e-6), 0.0),  # three poles within 1e-6 w_n
