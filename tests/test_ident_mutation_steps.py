@@ -418,7 +418,7 @@ def _model_steps(velocities, noise, shape=(25.0, 0.5, 0.15, 0.6, 0.03), seed=5):
         a, b = 50 + 170 * i, 170 * (i + 1)
         y[a:b] = _approach_position(t[a:b] - t[a], y[a - 1], v, 0.0, *shape)
         y[b:] = y[b - 1]
-        mine.append(st.Step(a, b, 5.0 + 0.6 + v, t[a], velocity=v if i == 0 else 0.9 * v, velocity_std=1e-4,
+        mine.append(st.Step(a, b, 5.0 + 0.6 + v, t[a], 0.01, velocity=v if i == 0 else 0.9 * v, velocity_std=1e-4,
                             window=(a + 40, b)))
     y = np.round((y + noise * rng.standard_normal(len(t))) / ENCODER_STEP) * ENCODER_STEP
     return t, y, mine
@@ -599,3 +599,18 @@ def test_residual_named_in_millimetres():
     assert summary["rms_m"] > 0.01
     assert warnings[0].startswith(f"the ext steps' responses do not follow one linear response (rms "
                                   f"{1e3 * summary['rms_m']:.2f} mm against the encoder's 0.11 mm)")
+
+
+def test_step_dict_in_the_logs_own_seconds():
+    # A 50 Hz log (every second sample of a 100 Hz one): a 0.8 s hold is 40 samples, and its
+    # length and steady start are in seconds of the log's own period, 0.02 s, not samples x 0.01.
+    full = step_log(_holds([0.6, -0.6]), x0=0.3)
+    half = Log(t=full.t[::2], u_valve=full.u_valve[::2], x=full.x[::2], source="50 Hz")
+    segments = st.segment_steps(half)
+    assert [s.stop - s.start for s in segments] == [40, 40] and all(s.dt == pytest.approx(0.02) for s in segments)
+    report = st.fit_steps(half, V_HI, V_LOW)
+    for step, seg in zip(report.extra["steps"], segments):
+        assert step["duration_s"] == pytest.approx(0.8, abs=1e-12)
+        assert step["t0_s"] == pytest.approx(half.t[seg.start])
+        if step["status"] == "steady":
+            assert 0.0 <= step["steady_from_s"] < 0.8 and step["steady_from_s"] / 0.02 == pytest.approx(round(step["steady_from_s"] / 0.02))

@@ -103,6 +103,8 @@ class Step:
         Valve voltage held, V.
     t0 : float
         Time of the switch, s.
+    dt : float
+        The log's sample period (median step of its times), s.
     velocity, velocity_std : float
         Steady velocity and its standard error, m/s (NaN when not steady).
     window : tuple of int
@@ -124,6 +126,7 @@ class Step:
     stop: int
     u_valve: float
     t0: float
+    dt: float
     velocity: float = float("nan")
     velocity_std: float = float("nan")
     window: tuple[int, int] = (0, 0)
@@ -145,10 +148,10 @@ class Step:
         def f(v):
             return None if not np.isfinite(v) else float(v)
         return {
-            "t0_s": float(self.t0), "duration_s": (self.stop - self.start) * 0.01, "u_valve_V": float(self.u_valve),
+            "t0_s": float(self.t0), "duration_s": (self.stop - self.start) * self.dt, "u_valve_V": float(self.u_valve),
             "status": self.status, "velocity": f(self.velocity), "velocity_std": f(self.velocity_std),
             "velocity_inf": f(self.velocity_inf), "velocity_inf_std": f(self.velocity_inf_std),
-            "steady_from_s": f((self.window[0] - self.start) * 0.01) if self.status == "steady" else None,
+            "steady_from_s": f((self.window[0] - self.start) * self.dt) if self.status == "steady" else None,
             "u": f(self.u), "Kv": f(self.Kv),
         }
 
@@ -176,7 +179,7 @@ def segment_steps(log: Log, rest: float = VALVE_REST) -> list[Step]:
     for a, b in zip(bounds[:-1], bounds[1:]):
         if np.abs(u[a] - rest) <= LEVEL_TOLERANCE:
             continue
-        steps.append(Step(int(a), int(b), float(u[a]), float(log.t[a])))
+        steps.append(Step(int(a), int(b), float(u[a]), float(log.t[a]), dt))
     long_enough = [s for s in steps if (s.stop - s.start) * dt >= MIN_HOLD]
     if not long_enough:
         longest = max(((s.stop - s.start) * dt for s in steps), default=0.0)
