@@ -132,6 +132,12 @@ def fit_linear(
     FitReport
         Estimates ``Kv`` (m/(V s)), ``wn`` (rad/s), ``zeta``, ``V_hi``, ``V_low`` (V), ``beta``
         (N s/m) with standard errors; ``params`` carries them (see the module docstring).
+        ``extra``: ``samples_fit``, ``samples_validation``; ``drift_at_split_m`` and
+        ``state_at_split`` (x m, xdot m/s, xddot m/s^2) of the validation; ``cov_wn_zeta``, the
+        covariance of w_n and zeta (rad/s), which with their errors gives beta's by the delta
+        method; ``stage1``: the estimates (w_n and zeta held at the prior), iterations, solve
+        time (s) and status of the first stage, stage 2's start (``iterations`` and
+        ``solve_time`` of the report are the two stages' sums).
     """
     stroke = stroke or params.actuator.stroke
     warnings = excitation_warnings(log, min_duration=3.0, stroke=stroke)
@@ -168,8 +174,13 @@ def fit_linear(
     Kv, wn, zeta, V_hi, V_low = theta
     M = lin.mass
     beta = 2.0 * zeta * wn * M
-    grad = np.array([0.0, 2 * zeta * M, 2 * wn * M, 0.0, 0.0])
-    beta_std = float(np.sqrt(grad @ cov @ grad))
+    # delta method over (w_n, zeta) only: another parameter's infinite variance (a direction the
+    # log does not identify) must not turn beta's error into 0 * inf = NaN
+    grad = 2.0 * M * np.array([zeta, wn])
+    beta_std = float(np.sqrt(grad @ cov[1:3, 1:3] @ grad))
+    # the covariance of w_n and zeta that goes into it: a near-singular J^T J leaves its two
+    # entries unequal by its rounding (1e-9 relative for a log that leaves V_low open)
+    cov_wn_zeta = 0.5 * (cov[1, 2] + cov[2, 1])
 
     x_fit = sol.z[0]
     fit = fit_percent(y[:n_fit], x_fit)
@@ -202,7 +213,9 @@ def fit_linear(
         warnings=warnings,
         params=fitted,
         extra={"samples_fit": n_fit, "samples_validation": N - n_fit, "drift_at_split_m": drift,
-               "state_at_split": [float(v) for v in z_split * _Z_SCALE]},
+               "state_at_split": [float(v) for v in z_split * _Z_SCALE], "cov_wn_zeta": float(cov_wn_zeta),
+               "stage1": {"estimates": dict(zip(NAMES, map(float, stage1.theta * _THETA_SCALE))),
+                          "iterations": stage1.iterations, "solve_time": stage1.solve_time, "status": stage1.status}},
         bounds={name: (float(lo), float(hi)) for name, lo, hi in zip(NAMES, lb * _THETA_SCALE, ub * _THETA_SCALE)},
         status=sol.status,
         problems=solver_problems(sol.status, sol.iterations),
