@@ -169,6 +169,15 @@ def test_a_failed_solver_is_a_problem_with_its_iterations(thesis):
     assert report.problems == [f"the solver failed ({report.status}) after {report.iterations} iterations"]
 
 
+def test_the_default_limit_is_100_iterations_a_stage(thesis):
+    # 10 kV: infeasible as 1 MV, but IPOPT does not see it within stage 2's default limit
+    # (fit_linear's max_iter = 100), so stage 2 stops there after stage 1's own iterations.
+    log = Log(t=np.arange(200) * 0.01, u_valve=np.full((200, 1), 1e4), x=np.full((200, 1), 0.6), source="10 kV")
+    report = linearfit.fit_linear(log, thesis)
+    assert report.status == "Maximum_Iterations_Exceeded" and not report.identified
+    assert report.iterations - report.extra["stage1"]["iterations"] == 100
+
+
 def test_a_reading_held_at_the_strokes_end_is_not_a_stuck_encoder(thesis):
     # The valve 1.5 V open for 3 s; the piston reaches 0.9 m after 1 s and stays. With a 0.9 m
     # stroke that is the end stop; with the prior's 1.2 m it is a reading stuck mid-stroke.
