@@ -63,3 +63,20 @@ def test_console_script_exit_code():
         [sys.executable, "-m", "msplab.cli", "simulate", "step", "--u", "9"], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "control input" in proc.stderr
+
+
+def test_json_output_is_strict_json(capsys):
+    # RFC 8259 has no NaN or Infinity: a figure that is not a number (an error of a parameter the
+    # log does not inform, a variance of inf) is written as null, and the output parses strictly.
+    import argparse
+
+    import numpy as np
+
+    from msplab.commands.common import emit
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    emit(argparse.Namespace(json=True), {"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": {"d": -np.inf, "e": np.arange(2)}}, "")
+    out = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert out == {"a": None, "b": [None, 1.5], "c": {"d": None, "e": [0, 1]}}

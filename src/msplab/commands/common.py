@@ -125,6 +125,10 @@ def finite(text: str) -> float:
 
 
 def _plain(value: Any) -> Any:
+    """``value`` in JSON's own types: arrays and numpy scalars as lists and numbers, a NaN or an
+    infinity (not JSON) as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -132,14 +136,14 @@ def _plain(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return _plain(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return _plain(value.item())
     return value
 
 
 def emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> None:
     """Print ``result`` as JSON with ``--json``, else the human ``text``."""
     if getattr(args, "json", False):
-        json.dump(_plain(result), sys.stdout)
+        json.dump(_plain(result), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(text)
