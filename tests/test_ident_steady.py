@@ -9,11 +9,14 @@ tests/test_ident_foreign.py). The foreign rigs' K_v from fitted models is in tha
 """
 
 import dataclasses
+import json
+import re
 
 import numpy as np
 import pytest
 
-from msplab.identification.steady import NoSteadyState, steady_kv, steady_state
+from msplab.identification import steady
+from msplab.identification.steady import TOLERANCE, NoSteadyState, steady_kv, steady_state
 from msplab.models.parameters import G
 from msplab.twin import Twin
 
@@ -75,6 +78,22 @@ def test_inside_the_dead_band_is_an_error(thesis):
         steady_kv(thesis, u=0.05)
     with pytest.raises(NoSteadyState, match="dead band"):
         steady_state(act, hi - 1e-3, 0.1)
+    # the retracting step 0.1 V past a V_low of 0.5 V is 4.4 V, inside too; the error names that direction
+    assert lo < 5.0 - 0.5 - 0.1 < hi
+    with pytest.raises(NoSteadyState, match=r"^retracting \(u = 0.1 V past the offset 0.5 V\): u_valve = 4.4 V is inside"):
+        steady_kv(thesis, u=0.1, offsets=(1.0, 0.5))
+
+
+def test_the_dead_band_edge_is_inside_it(thesis):
+    # On a valve with its null at 5 V and a 0.5 V overlap the edges 5 +- 0.5 V are exact in floating
+    # point (|u - 5| == 0.5); the docstring's band is closed, so they are refused. The model's valve
+    # is rounded over u_edge = 0.1 V, so at the edge it has a sliding root (measured on the thesis
+    # valve: 0.033 m/s 1e-9 V past the edge), which an open band would return.
+    edge = dataclasses.replace(thesis.actuator, u_null=0.0, u_overlap=0.5)
+    for u_valve, guess in ((5.5, 0.03), (4.5, -0.03)):
+        assert abs(u_valve - (5.0 + edge.u_null)) == edge.u_overlap
+        with pytest.raises(NoSteadyState, match=rf"u_valve = {u_valve:g} V is inside the model's dead band \[4.5, 5.5\] V"):
+            steady_state(edge, u_valve, guess)
 
 
 def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
@@ -86,7 +105,9 @@ def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
     for share in (1.01, 0.99):
         load = dataclasses.replace(act, F_load=share * lift - act.mass_load * G)
         if share > 1:
-            with pytest.raises(NoSteadyState, match=r"at u_valve = 6.09 V Newton found no steady state from \+0.3 m/s"):
+            # the iterates end with the logistic pressures at its limits: p_A at supply, p_B at atmosphere
+            with pytest.raises(NoSteadyState, match=r"at u_valve = 6.09 V Newton found no steady state from \+0.3 m/s "
+                                                    + re.escape(f"(v nan m/s, p_A {act.P_supply:.4g} Pa, p_B {act.P_atm:.4g} Pa, residual nan)")):
                 steady_state(load, 6.09, 0.3)
             continue
         s = steady_state(load, 6.09, 0.3)
@@ -107,9 +128,88 @@ def test_a_stuck_piston_is_no_steady_state(thesis):
         steady_state(stuck, 6.09, 0.01)
 
 
+def test_newton_ending_off_a_root_is_no_steady_state(thesis):
+    # Friction of twice what the supply lifts ((P_s - P_atm) A_A), smooth law (no stuck-state check):
+    # Newton from 0.3 m/s ends at a finite velocity with residuals far above its tolerance (measured
+    # 0.65); that point is no zero of the rates and must not be returned as a state.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    stiff = dataclasses.replace(act, F_coulomb=2 * lift, F_static=2 * lift)
+    with pytest.raises(NoSteadyState, match=r"Newton found no steady state from \+0.3 m/s \(v [0-9.e+-]+ m/s") as err:
+        steady_state(stiff, 6.09, 0.3, friction="smooth")
+    found = re.search(r"\(v ([^ ]+) m/s, p_A ([^ ]+) Pa, p_B ([^ ]+) Pa, residual ([^)]+)\)", str(err.value))
+    v, p_A, p_B, left = (float(g) for g in found.groups())
+    assert np.isfinite(v) and act.P_atm <= p_B < p_A <= act.P_supply and left > 1e6 * TOLERANCE  # printed to 4 digits
+
+
+def test_the_friction_law_is_the_one_asked_for(thesis):
+    # Slow (0.07 V past V_hi: 0.036 m/s), where the laws part: the smooth law's state balances the
+    # forces (5.16) with Brown & McPhee's F_f = F_df tanh(10 v/v_s) + (F_sf - F_df) z / (z^2/4 + 3/4)^2,
+    # z = v/v_s (msplab.models.piston), to 1e-6 of the lift, and not with the stick-slip limit.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    s = steady_kv(thesis, u=0.07, friction="smooth").extending
+    z = s.velocity / act.v_stribeck
+    laws = {
+        "smooth": act.F_coulomb * np.tanh(10 * z) + (act.F_static - act.F_coulomb) * z / (0.25 * z * z + 0.75) ** 2,
+        "stick-slip": act.F_coulomb + (act.F_static - act.F_coulomb) * np.exp(-z * z),
+    }
+    pushed = s.p_A * act.area_A - s.p_B * act.area_B - act.P_atm * act.area_rod - act.F_load - act.mass_load * G
+    net = {law: pushed - f - act.beta * s.velocity for law, f in laws.items()}
+    assert abs(net["smooth"]) < 1e-6 * lift < 1e-3 * abs(net["stick-slip"])
+
+
+def test_gain_is_the_steady_velocity_per_volt_at_the_offsets(thesis):
+    # (5.25): the steps are 5 + V_hi + u and 5 - V_low - u; K_v is |v| / u in each direction, with
+    # the velocities of steady_state called on its own at those voltages; offsets given or the
+    # linear set's.
+    act = thesis.actuator
+    g = steady_kv(thesis, u=0.4, offsets=(0.62, 0.81))
+    assert (g.u, g.V_hi, g.V_low) == (0.4, 0.62, 0.81)
+    assert (g.extending.u_valve, g.retracting.u_valve) == (5.0 + 0.62 + 0.4, 5.0 - 0.81 - 0.4)
+    for s in (g.extending, g.retracting):
+        alone = steady_state(act, s.u_valve, np.sign(s.velocity) * 0.1)
+        assert s.velocity == pytest.approx(alone.velocity, rel=1e-9) and s.p_B == pytest.approx(alone.p_B, rel=1e-9)
+    assert g.Kv_ext == pytest.approx(g.extending.velocity / 0.4, rel=1e-15)
+    assert g.Kv_ret == pytest.approx(-g.retracting.velocity / 0.4, rel=1e-15) and g.Kv_ret > 0
+    default = steady_kv(thesis)
+    assert (default.V_hi, default.V_low) == (thesis.linear.V_hi, thesis.linear.V_low)
+
+
+def test_newton_starts_from_the_linear_gain(thesis, monkeypatch):
+    # The docstring: Newton starts from params.linear.Kv u, signed by the direction, with the
+    # friction law passed on.
+    calls = []
+
+    def spy(act, u_valve, velocity_guess, friction):
+        calls.append((velocity_guess, friction))
+        return steady.SteadyState(u_valve, velocity_guess, act.P_supply, act.P_atm)
+
+    monkeypatch.setattr(steady, "steady_state", spy)
+    steady_kv(thesis, u=0.4, friction="smooth")
+    Kv = thesis.linear.Kv
+    assert calls == [(pytest.approx(Kv * 0.4, rel=1e-15), "smooth"), (pytest.approx(-Kv * 0.4, rel=1e-15), "smooth")]
+
+
+def test_json_form_holds_the_fields(thesis):
+    # Keys name their units (V, Pa; velocity m/s, K_v m/(V s)); every value is the field's, and the
+    # form survives a JSON round trip.
+    g = steady_kv(thesis)
+    d = g.to_dict()
+    assert list(d) == ["Kv_ext", "Kv_ret", "u", "V_hi", "V_low", "extending", "retracting"]
+    assert [d[k] for k in ("Kv_ext", "Kv_ret", "u", "V_hi", "V_low")] == [g.Kv_ext, g.Kv_ret, g.u, g.V_hi, g.V_low]
+    for name, s in (("extending", g.extending), ("retracting", g.retracting)):
+        assert d[name] == {"u_valve_V": s.u_valve, "velocity": s.velocity, "p_A_Pa": s.p_A, "p_B_Pa": s.p_B}
+    assert json.loads(json.dumps(d)) == d
+
+
 def test_bad_arguments_say_what_is_allowed(thesis):
     with pytest.raises(ValueError, match=r"u = -0.5 V: must be finite and > 0"):
         steady_kv(thesis, u=-0.5)
+    with pytest.raises(ValueError, match=r"u = 0.0 V: must be finite and > 0"):
+        steady_kv(thesis, u=0.0)
+    with pytest.raises(ValueError, match=r"u = nan V: must be finite and > 0"):
+        steady_kv(thesis, u=float("nan"))
     with pytest.raises(ValueError, match=r"velocity_guess = -0.1 m/s: must have the sign \+1"):
         steady_state(thesis.actuator, 6.5, -0.1)
 
