@@ -53,6 +53,21 @@ def test_a_run_still_moving_or_feasible_once_is_not_cycling():
     assert stops[-1] == 1
 
 
+def test_the_cycle_rule_at_its_limits():
+    # The limits as documented: a violation of exactly STALL_VIOLATION is not "held to" it (the
+    # stall rule's `<`), so such a window can cycle; a spread of exactly CYCLE_SPREAD of the
+    # objective's size is not "less than" it. 0.01 * 100.0 is 1.0 in floats, the spread of 100/99.
+    assert CYCLE_SPREAD * 100.0 == 100.0 - 99.0
+    held = _Stall(2, 1, cycle=True)
+    assert [_iterate(held, 100.0 - 0.5 * (k % 2), STALL_VIOLATION) for k in range(CYCLE_WINDOW)][-1] == 1
+    at_spread = _Stall(2, 1, cycle=True)
+    assert max(_iterate(at_spread, 100.0 - (k % 2), 0.05) for k in range(3 * CYCLE_WINDOW)) == 0
+    # The size is the larger magnitude in the window: 99.5/100.5 spread 1.0, under 1 % of 100.5
+    # (1.005) but not of 99.5 (0.995); of either sign.
+    for sign in (1.0, -1.0):
+        wide = _Stall(2, 1, cycle=True)
+        assert [_iterate(wide, sign * (99.5 + (k % 2)), 0.05) for k in range(CYCLE_WINDOW)][-1] == 1, sign
+
 def _linear_problem(seed=0, K=60):
     """A scalar model z+ = a z + b u with a measured state, its data and the closed-form answer.
 
@@ -133,6 +148,56 @@ def test_a_cycling_run_goes_on_with_the_exact_hessian_from_its_iterate(monkeypat
     fitting.shooting_fit(*args, hessian="gauss-newton", covariance=False)
     assert seen == [("gauss-newton", False)]
 
+
+def _spy(monkeypatch):
+    """Record, for each IPOPT solver built, whether it was given the Gauss-Newton Hessian
+    (``hess_lag``) and whether its callback watches for cycling."""
+    built = []
+    nlpsol = fitting.ca.nlpsol
+
+    def solver(name, plugin, nlp, options):
+        built.append({"gauss_newton": "hess_lag" in options, "cycle": options["iteration_callback"].cycle})
+        return nlpsol(name, plugin, nlp, options)
+
+    monkeypatch.setattr(fitting.ca, "nlpsol", solver)
+    return built
+
+
+def test_each_hessian_is_the_one_ipopt_is_given(monkeypatch):
+    # _ipopt's docstring: "gauss-newton" hands IPOPT lam_f J^T J as hess_lag, "exact" leaves
+    # CasADi's exact Hessian; only the Gauss-Newton run of a switch watches for cycling.
+    # least_squares (linear residuals) uses Gauss-Newton.
+    args, answer = _linear_problem()
+    built = _spy(monkeypatch)
+    for hessian in fitting.HESSIANS:
+        fitting.shooting_fit(*args, hessian=hessian, covariance=False)
+    assert built == [{"gauss_newton": True, "cycle": False}, {"gauss_newton": False, "cycle": False},
+                     {"gauss_newton": True, "cycle": True}]
+    built.clear()
+    x = ca.MX.sym("x", 2)
+    fitting.least_squares(ca.Function("r", [x], [x - ca.DM([1.0, 2.0])]), [0.0, 0.0], [-5.0, -5.0], [5.0, 5.0])
+    assert built == [{"gauss_newton": True, "cycle": False}]
+
+
+def test_the_exact_run_after_a_switch_finds_the_least_squares_answer(monkeypatch):
+    # Gauss-Newton scripted to cycle after 7 iterations at a point off the optimum; the real
+    # exact run from there, not itself watched for cycling, ends at the closed-form answer.
+    args, answer = _linear_problem()
+    real = fitting._ipopt
+    handed = []
+
+    def cycled_first(*a):
+        if not handed:
+            handed.append(np.asarray(a[3], float) + 0.05)
+            return handed[0], 7, 0.5, CYCLING
+        return real(*a)
+
+    monkeypatch.setattr(fitting, "_ipopt", cycled_first)
+    built = _spy(monkeypatch)
+    sol = fitting.shooting_fit(*args, hessian="switch", covariance=False)
+    assert built == [{"gauss_newton": False, "cycle": False}]
+    assert sol.status == "Solve_Succeeded" and sol.switched == 7 and sol.iterations > 7
+    np.testing.assert_allclose(np.r_[sol.theta, sol.z[0, 0]], answer, rtol=1e-6, atol=1e-8)
 
 def test_the_nonlinear_fit_uses_the_switch_and_its_tolerance(far, monkeypatch):
     # fit_nonlinear hands shooting_fit the documented Hessian and tolerance, and reports the

@@ -4,7 +4,8 @@
 MODULE ...``; no module: every target below) runs mutmut on each module with only the test
 files that cover it, then prints the summary (killed, survived, timed out, % killed, per
 module) and writes it to ``out/mutate/summary.json``. ``--summary`` prints the summary of
-the last runs without running anything.
+the last runs without running anything; ``--only GLOB ...`` (one module) runs just the mutants
+whose names match, e.g. a changed function's, before a full run.
 
 mutmut 3 reads its configuration only from ``[tool.mutmut]`` of the working directory's
 ``pyproject.toml`` and copies ``src/`` and ``tests/`` into a ``mutants/`` directory whose
@@ -67,9 +68,11 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "identification/openloop.py": ("tests/test_ident_mutation_openloop.py",),
     "identification/load.py": ("tests/test_ident_mutation_load.py",),
     # with one four-state fit that stalls (the stop status, the covariance of a vector z_0)
+    # and the Hessian switch's cycle rule and wiring (its heavy 60 s fit is deselected)
     "identification/fitting.py": (
         "tests/test_ident_mutation_fitting.py", "tests/test_ident_fits.py::test_stalled_objective_stops_the_fit",
         "tests/test_ident_mutation_nonlinear.py::test_recovers_the_twin_within_its_errors",
+        "tests/test_ident_hessian_switch.py",
     ),
     "identification/startup.py": ("tests/test_ident_mutation_startup.py",),
     # with unit_response against scipy.signal's step response (the coinciding poles of zeta = 1)
@@ -137,8 +140,12 @@ def workdir(module: str) -> Path:
     return where
 
 
-def run(module: str, max_children: int) -> None:
-    """Run mutmut on ``module`` in its directory (niced: the machine is shared)."""
+def run(module: str, max_children: int, only: tuple[str, ...] = ()) -> None:
+    """Run mutmut on ``module`` in its directory (niced: the machine is shared).
+
+    ``only``: mutmut's mutant-name globs (e.g. ``msplab.identification.fitting.x_shooting_fit*``)
+    to run just those mutants; the others keep their last verdicts or stay not run.
+    """
     where = workdir(module)
     mutmut = Path(sys.executable).parent / "mutmut"
     # compiled CasADi libraries of the mutants (msplab.compiled) kept in the run directory
@@ -146,7 +153,7 @@ def run(module: str, max_children: int) -> None:
     print(f"mutate: mutmut on {module} with {' '.join(TARGETS[module])} (log: {where / 'mutmut.log'})", flush=True)
     with open(where / "mutmut.log", "w") as log:
         subprocess.run(
-            ["nice", "-n", "15", str(mutmut), "run", "--max-children", str(max_children)],
+            ["nice", "-n", "15", str(mutmut), "run", "--max-children", str(max_children), *only],
             cwd=where, env=env, stdout=log, stderr=subprocess.STDOUT, check=False,
         )
 
@@ -218,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-children", type=int, default=2, help="parallel mutant runs (default 2)")
     parser.add_argument("--check", nargs="+", metavar="MUTANT",
                         help="run the current tests of the one module given against these mutants of its last run")
+    parser.add_argument("--only", nargs="+", default=[], metavar="GLOB",
+                        help="run only the mutants whose names match these globs (with one module)")
     parser.add_argument("--pytest-args", default="",
                         help="pytest arguments of --check instead of the module's test files (one string)")
     args = parser.parse_args(argv)
@@ -231,9 +240,12 @@ def main(argv: list[str] | None = None) -> int:
         if module not in TARGETS:
             print(f"mutate: unknown module {module!r}; allowed: {', '.join(TARGETS)}", file=sys.stderr)
             return 2
+    if args.only and len(modules) != 1:
+        print("mutate: --only takes one module (the globs name its mutants)", file=sys.stderr)
+        return 2
     if not args.summary:
         for module in modules:
-            run(module, args.max_children)
+            run(module, args.max_children, tuple(args.only))
     table = {module: summary(module) for module in modules}
     print(f"{'module':34s} {'killed':>7s} {'survived':>8s} {'timeout':>7s} {'no tests':>8s} {'not run':>7s} {'% killed':>8s}")
     for module, counts in table.items():
