@@ -194,9 +194,22 @@ def test_the_exact_run_after_a_switch_finds_the_least_squares_answer(monkeypatch
 
     monkeypatch.setattr(fitting, "_ipopt", cycled_first)
     built = _spy(monkeypatch)
-    sol = fitting.shooting_fit(*args, hessian="switch", covariance=False)
+    sol = fitting.shooting_fit(*args, hessian="switch")  # with its covariance, the other return
     assert built == [{"gauss_newton": False, "cycle": False}]
     assert sol.status == "Solve_Succeeded" and sol.switched == 7 and sol.iterations > 7
+    np.testing.assert_allclose(np.r_[sol.theta, sol.z[0, 0]], answer, rtol=1e-6, atol=1e-8)
+
+def test_a_real_cycle_stop_is_reported_and_handed_over(monkeypatch):
+    # The cycle rule made to fire on the real solver's third iterate (any spread under an
+    # infinite one, the constraints never held to a violation of 0): IPOPT's own status for a
+    # callback's stop is User_Requested_Stop; _ipopt reports it as CYCLING, so shooting_fit
+    # switches after those 2 iterations and the exact run ends at the closed-form answer.
+    monkeypatch.setattr(fitting, "CYCLE_WINDOW", 3)
+    monkeypatch.setattr(fitting, "CYCLE_SPREAD", float("inf"))
+    monkeypatch.setattr(fitting, "STALL_VIOLATION", 0.0)
+    args, answer = _linear_problem()
+    sol = fitting.shooting_fit(*args, hessian="switch", covariance=False)
+    assert (sol.status, sol.switched) == ("Solve_Succeeded", 2)
     np.testing.assert_allclose(np.r_[sol.theta, sol.z[0, 0]], answer, rtol=1e-6, atol=1e-8)
 
 def test_the_nonlinear_fit_uses_the_switch_and_its_tolerance(far, monkeypatch):
