@@ -144,6 +144,18 @@ def test_covariance_by_hand():
     np.testing.assert_allclose(np.diag(fit._covariance(2.0**30 * J, np.ones(2), 3)), by_hand / 2.0**60, rtol=1e-6)
 
 
+def test_covariance_of_a_j_t_j_rounded_indefinite():
+    # Columns 2^-27 apart: J^T J is positive definite exactly (det 6 e^2) but its 5 e^2 is lost
+    # in floats, so inv accepts the rounded H and returns variances of -2e15. A variance is never
+    # negative: the pseudo-inverse is used, that of 3 [[1, 1], [1, 1]] being 1/12 everywhere,
+    # times s^2 = 3 / (3 - 2): 0.25.
+    e = 2.0**-27
+    J = np.array([[1.0, 1.0 + e], [1.0, 1.0 + 2.0 * e], [1.0, 1.0]])
+    if not np.any(np.diag(np.linalg.inv(J.T @ J)) < 0):
+        pytest.skip("this BLAS rounds J^T J so that inv's variances are not negative")
+    np.testing.assert_allclose(fit._covariance(J, np.ones(3), 3), np.full((2, 2), 0.25), rtol=1e-6)
+
+
 def test_to_scipy_keeps_the_pattern():
     dm = ca.DM([[0, 2.0, 0], [3.0, 0, 4.0]])
     m = fit._to_scipy(ca.sparsify(dm))
