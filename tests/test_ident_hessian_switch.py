@@ -167,7 +167,7 @@ def test_each_hessian_is_the_one_ipopt_is_given(monkeypatch):
     # _ipopt's docstring: "gauss-newton" hands IPOPT lam_f J^T J as hess_lag, "exact" leaves
     # CasADi's exact Hessian; only the Gauss-Newton run of a switch watches for cycling.
     # least_squares (linear residuals) uses Gauss-Newton.
-    args, answer = _linear_problem()
+    args, _ = _linear_problem()
     built = _spy(monkeypatch)
     for hessian in fitting.HESSIANS:
         fitting.shooting_fit(*args, hessian=hessian, covariance=False)
