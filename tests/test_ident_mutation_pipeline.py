@@ -266,7 +266,7 @@ def test_nonlinear_stage_reports_the_models_steady_kv(recorded, monkeypatch, the
     gain = steady.steady_kv(fitted, offsets=(0.62, 0.72), friction="smooth")
     assert (nl.estimates["Kv_ext"], nl.estimates["Kv_ret"]) == (gain.Kv_ext, gain.Kv_ret)
     assert nl.extra["steady_state"] == gain.to_dict() and nl.estimates["a"] == 1.0
-    assert np.isnan(nl.std["Kv_ext"]) and nl.to_dict()["Kv_ret_std"] is None
+    assert np.isnan(nl.std["Kv_ext"]) and np.isnan(nl.std["Kv_ret"]) and nl.to_dict()["Kv_ret_std"] is None
     # The fitted set, those offsets and the friction law are what the solve is given (at 2 m/s the
     # two laws' steady states agree to 1e-9, so the numbers alone do not show the law).
     given, solve = [], steady.steady_kv
