@@ -2,8 +2,10 @@
 ``auto`` pipeline on 60 s logs (target: under 60 s on this 2-core machine; the nonlinear stage
 never runs past its budget). Prints wall times, iterations and whether each target was met.
 
-Logs: the twin far from the thesis preset (random control input), and the foreign LuGre rig of
-``tests/plants.py`` (a random control input through its ramp offsets, as the thesis's 5.2.3).
+Logs: the twin far from the thesis preset (random control input), the foreign LuGre rig of
+``tests/plants.py`` (a random control input through its ramp offsets, as the thesis's 5.2.3),
+and the issue's step log (28 steps held 0.4-1 s, about 38 s) of both foreign rigs with their
+offsets given, on which the nonlinear stage fits the first two thirds.
 
 The machine is shared: each figure is printed with the process time beside the wall time and
 the 1-minute load average at its end (a wall time under a load of 2 is this 2-core machine's
@@ -63,10 +65,11 @@ def _switch(gauss_newton: int) -> str:
     return f"{gauss_newton} Gauss-Newton, then exact" if gauss_newton else "Gauss-Newton only"
 
 
-def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float) -> None:
-    """Run the auto pipeline on ``log`` and print its figures; ``supply`` is the rig's true supply, Pa."""
+def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float, offsets=None) -> None:
+    """Run the auto pipeline on ``log`` and print its figures; ``supply`` is the rig's true supply, Pa;
+    ``offsets`` (V_hi, V_low) V as from a ramp log, or None."""
     result, total, timing = _timed(
-        pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS, nonlinear_seconds=seconds
+        pipeline.identify, log, prior, stroke=stroke, substeps=SUBSTEPS, nonlinear_seconds=seconds, offsets=offsets
     )
     stages = ", ".join(
         f"{r.method} {r.solve_time:.1f} s ({r.iterations} it, validation "
@@ -83,7 +86,8 @@ def _auto(name: str, log, prior, stroke: float, seconds: float, supply: float) -
                                   for t in r.extra["starts"])
         for r in nl
     )
-    print(f"auto pipeline on {name}, nonlinear window {seconds:g} s: {timing} [{stages}]; identified: {result.identified}; "
+    window = "the first two thirds" if result.stages[0].method == "step" else f"{seconds:g} s"
+    print(f"auto pipeline on {name}, nonlinear window {window}: {timing} [{stages}]; identified: {result.identified}; "
           f"target < {AUTO_TARGET:g} s {verdict}; nonlinear stage within its printed budget "
           f"({budgets}): {within}")
 
@@ -118,6 +122,11 @@ def main() -> None:
     )
     _auto("the foreign LuGre rig (60 s, position only)", foreign, plants.user_prior(plants.SMALL, thesis), rig.stroke, seconds,
           plants.SMALL.supply)
+    for spec in (plants.SMALL, plants.HEAVY):
+        rig = plants.ForeignPlant(spec, noise_std=1e-4, seed=1)
+        steps = experiments.run(experiments.steps(seed=3, stroke=spec.stroke), rig, stroke=spec.stroke, margin=0.1)
+        _auto(f"the {spec.name} step log ({steps.t[-1]:.0f} s, key offsets given)", steps, plants.user_prior(spec, thesis),
+              spec.stroke, seconds, spec.supply, offsets=plants.key_offsets(plants.ForeignPlant(spec)))
 
 
 if __name__ == "__main__":

@@ -33,3 +33,11 @@ def test_bad_log_exits_2(tmp_path, capsys):
     bad.write_text("time_s,u_valve_V,x_m\n0,5,0.6\n0.01,12,0.6\n")
     assert main(["identify", str(bad), "--method", "step"]) == 2
     assert "row 2 (line 3), column 'u_valve_V'" in capsys.readouterr().err
+
+
+def test_no_nonlinear_only_with_auto(tmp_path, capsys):
+    log = tmp_path / "ramps.csv"
+    assert main(["experiment", "ramps", "--out", str(log), "--seed", "1"]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(log), "--method", "ramp", "--no-nonlinear"]) == 2
+    assert "--no-nonlinear: only with --method auto (got --method ramp)" in capsys.readouterr().err

@@ -203,8 +203,48 @@ def test_step_log_extrapolation_refused_where_no_linear_response_fits(name):
 
 
 def test_auto_on_heavy_step_log_linear_validates(thesis):
-    result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke)
+    result = pipeline.identify(_step_log("heavy"), plants.user_prior(plants.HEAVY, thesis), stroke=plants.HEAVY.stroke,
+                               run_nonlinear=False)
     assert result.stages[-1].fit_percent_validation >= 80.0
+
+
+@functools.lru_cache(maxsize=None)
+def _step_log_identified(name):
+    """The pipeline on the step log with the offsets of the rig's ramp logs (what a user with both
+    logs runs); geometry, mass and load given, valve, friction and supply not."""
+    spec = SPECS[name]
+    return pipeline.identify(_step_log(name), plants.user_prior(spec, preset("thesis")), stroke=spec.stroke,
+                             offsets=_ramp_offsets(name), substeps=2)
+
+
+@pytest.mark.parametrize("name", ["small", pytest.param("heavy", marks=pytest.mark.heavy)])
+def test_auto_step_log_kv_from_the_nonlinear_model_within_5_percent(name):
+    # The holds do not show the steady velocity (test_step_log_kv_within_5_percent), but the
+    # nonlinear model fitted to the step log's first two thirds holds it in its chambers: its
+    # steady state at the ramp offsets gives K_v within 5 % of the key. Measured: SMALL 0.427 /
+    # 0.369 against 0.439 / 0.383 (-2.7 / -3.6 %), HEAVY 0.725 / 0.620 against 0.726 / 0.618
+    # (-0.2 / +0.3 %).
+    result = _step_log_identified(name)
+    assert [r.method for r in result.stages] == ["step", "linear", "nonlinear"]
+    nl = result.stages[-1]
+    offsets, (kv_ext, kv_ret) = _keys(name)
+    assert nl.extra["steady_state"]["V_hi"] == _ramp_offsets(name)[0] and "V_hi" not in nl.estimates
+    assert nl.estimates["Kv_ext"] == pytest.approx(kv_ext, rel=0.05)
+    assert nl.estimates["Kv_ret"] == pytest.approx(kv_ret, rel=0.05)
+    assert nl.fit_percent_validation >= 90.0
+    if name == "small":
+        # The LuGre rig's Coulomb friction (16 N beside 118 N of load and 400 N s/m of viscous
+        # friction, steps no slower than 0.1 m/s) is not in this log: the fit puts both friction
+        # forces on their zero bound and says it is not identified; the set keeps the linear
+        # stage's K_v.
+        assert not nl.identified and not result.identified
+        assert any(r.startswith("F_coulomb = ") and "sits on its bound [0, 300]" in r for r in nl.reasons)
+        assert result.params.linear.Kv == result.stages[1].estimates["Kv"]
+    else:
+        # Identified: the set takes the ramp offsets and the mean of the model's two K_v.
+        assert nl.identified and result.identified, nl.reasons
+        assert (result.params.control.V_hi, result.params.control.V_low) == _ramp_offsets(name)
+        assert result.params.linear.Kv == pytest.approx(0.5 * (nl.estimates["Kv_ext"] + nl.estimates["Kv_ret"]), rel=1e-15)
 
 
 def test_random_valve_log_linear_not_trusted_exit_3(tmp_path, capsys):
@@ -250,9 +290,9 @@ def test_cli_auto_on_step_log_validates_and_saves_params(tmp_path, capsys):
     saved = tmp_path / "fitted.json"
     V_hi, V_low = _ramp_offsets("small")
     code = main(["identify", str(path), "--method", "auto", "--offsets", str(V_hi), str(V_low),
-                 "--save-params", str(saved), "--json"])
+                 "--save-params", str(saved), "--json", "--no-nonlinear"])
     out = json.loads(capsys.readouterr().out)
-    assert [stage["method"] for stage in out["stages"]] == ["step", "linear"]
+    assert [stage["method"] for stage in out["stages"]] == ["step", "linear"] and out["skipped"]["nonlinear"] == "not asked for"
     step, linear = out["stages"]
     assert len(step["steps"]) >= 28
     assert sum(s["status"] == "steady" for s in step["steps"]) == step["steps_steady"]
@@ -334,14 +374,17 @@ def test_nonlinear_steady_state_kv_within_5_percent(name):
     gain = steady.steady_kv(nl.params, offsets=offsets, friction=nl.extra["friction"])
     assert gain.Kv_ext == pytest.approx(kv_ext, rel=0.05)
     assert gain.Kv_ret == pytest.approx(kv_ret, rel=0.05)
-    # The pipeline's own estimate is at the linear stage's offsets (SMALL 0.602 / 0.600 V, HEAVY
-    # 0.703 / 0.710 V against the keys' 0.615 / 0.650 and 0.728 / 0.806): there the model's steady
-    # velocity is the rig's own to 5 % too (measured within 0.2-3.1 %); its K_v there differs from
-    # the key by what those offsets miss (down to -20 % retracting on HEAVY).
-    lin = _random_log_identified(name).stages[0].estimates
-    for d, sign, level in (("ext", 1, 5 + lin["V_hi"] + 0.5), ("ret", -1, 5 - lin["V_low"] - 0.5)):
-        rig = plants.steady_state(SPECS[name], level, sign * 0.5 * nl.estimates[f"Kv_{d}"])[0]
-        assert nl.estimates[f"Kv_{d}"] == pytest.approx(sign * rig / 0.5, rel=0.05)
+    # No offsets given, the pipeline reads the model's own by the 2.5 cm/s rule (steady.steady_offsets):
+    # within the issue's 0.05 V of the key (measured SMALL 0.629 / 0.680 V, HEAVY 0.734 / 0.839 V
+    # against 0.615 / 0.650 and 0.728 / 0.806; the linear stage's were 0.602 / 0.600 and 0.703 /
+    # 0.710), and its K_v there (SMALL 0.462 / 0.411, HEAVY 0.723 / 0.662: +5.2 / +7.4 % and -0.3 /
+    # +7.2 % against the key, whose steps start 14-32 mV nearer the null) is the rig's own steady
+    # velocity per volt at those openings to 5 %.
+    e = nl.estimates
+    assert e["V_hi"] == pytest.approx(offsets[0], abs=0.05) and e["V_low"] == pytest.approx(offsets[1], abs=0.05)
+    for d, sign, level in (("ext", 1, 5 + e["V_hi"] + 0.5), ("ret", -1, 5 - e["V_low"] - 0.5)):
+        rig = plants.steady_state(SPECS[name], level, sign * 0.5 * e[f"Kv_{d}"])[0]
+        assert e[f"Kv_{d}"] == pytest.approx(sign * rig / 0.5, rel=0.05)
 
 
 def test_cli_auto_every_cylinder_saves_each_ones_offsets(tmp_path, capsys):

@@ -113,10 +113,10 @@ def test_ramp_log_gives_offsets_only(thesis):
 
 def test_step_log_gives_kv_then_the_linear_model(thesis):
     log = step_log(_holds([0.3, -0.3, 0.6, -0.6, 0.9, -0.9], a=0.6, b=0.0), x0=0.3)
-    result = pipeline.identify(log, thesis, offsets=(V_HI, V_LOW), cylinder=2)
+    result = pipeline.identify(log, thesis, offsets=(V_HI, V_LOW), cylinder=2, run_nonlinear=False)
     assert [r.method for r in result.stages] == ["step", "linear"]
     assert result.skipped["ramp"] == f"no ramps in the log; offsets given: V_hi {V_HI:g} V, V_low {V_LOW:g} V"
-    assert result.skipped["nonlinear"] == "a step log: the nonlinear model is fitted to a random input"
+    assert result.skipped["nonlinear"] == "not asked for"
     step, linear = result.stages
     assert step.estimates["Kv"] == pytest.approx(0.6, abs=3e-3)
     # The linear stage starts from the step's K_v and the given offsets, from each start.
@@ -257,34 +257,67 @@ def test_nonlinear_stage_options_and_start(recorded, thesis):
 
 
 def test_nonlinear_stage_reports_the_models_steady_kv(recorded, monkeypatch, thesis):
-    # K_v per direction from the fitted set's steady state (steady.steady_kv) at the kept linear
-    # fit's offsets (start 1: V_hi 0.62, V_low 0.72 V) with the stage's friction law; both states
-    # in extra; no standard error (NaN, null in JSON); the fit's own estimates kept.
+    # The fitted set's own offsets (steady.steady_offsets: where it slides steadily at 2.5 cm/s)
+    # and K_v per direction there (steady.steady_kv), with the stage's friction law; the solve in
+    # extra; no standard error (NaN, null in JSON); the fit's own estimates kept.
     fitted = recorded["nl_report"].params
-    result = pipeline.identify(_random_log(), thesis, friction="smooth")
+    result = pipeline.identify(_random_log(), thesis, friction="smooth", cylinder=1)
     nl = result.stages[-1]
-    gain = steady.steady_kv(fitted, offsets=(0.62, 0.72), friction="smooth")
+    offsets = steady.steady_offsets(fitted, friction="smooth")
+    gain = steady.steady_kv(fitted, offsets=offsets, friction="smooth")
+    assert (nl.estimates["V_hi"], nl.estimates["V_low"]) == offsets == (gain.V_hi, gain.V_low)
     assert (nl.estimates["Kv_ext"], nl.estimates["Kv_ret"]) == (gain.Kv_ext, gain.Kv_ret)
     assert nl.extra["steady_state"] == gain.to_dict() and nl.estimates["a"] == 1.0
-    assert np.isnan(nl.std["Kv_ext"]) and np.isnan(nl.std["Kv_ret"]) and nl.to_dict()["Kv_ret_std"] is None
-    # The fitted set, those offsets and the friction law are what the solve is given (at 2 m/s the
-    # two laws' steady states agree to 1e-9, so the numbers alone do not show the law).
-    given, solve = [], steady.steady_kv
+    for k in ("V_hi", "V_low", "Kv_ext", "Kv_ret"):
+        assert np.isnan(nl.std[k]) and nl.to_dict()[f"{k}_std"] is None
+    # Identified: the parameter set takes its actuator, those offsets and the mean K_v (the
+    # linear model's w_n and zeta stay the kept linear fit's, start 1).
+    params = result.params
+    assert params.actuator == fitted.actuator
+    assert (params.control.V_hi, params.control.V_low) == offsets == (params.cylinders[1].V_hi, params.cylinders[1].V_low)
+    assert (params.linear.V_hi, params.linear.V_low) == offsets and params.cylinders[0] == thesis.cylinders[0]
+    assert params.linear.Kv == pytest.approx(0.5 * (gain.Kv_ext + gain.Kv_ret), rel=1e-15)
+    assert params.linear.volume_total == pipeline._linear_start(thesis, *pipeline.LINEAR_STARTS[1]).linear.volume_total
+    # The fitted set and the friction law are what the solves are given (at 2 m/s the two laws'
+    # steady states agree to 1e-9, so the numbers alone do not show the law).
+    given, solve_offsets, solve_kv = [], steady.steady_offsets, steady.steady_kv
+    monkeypatch.setattr(steady, "steady_offsets", lambda params, friction: given.append((params, friction)) or offsets)
     monkeypatch.setattr(steady, "steady_kv", lambda params, offsets, friction: given.append((params, offsets, friction)) or gain)
     pipeline.identify(_random_log(), thesis, friction="smooth")
-    assert given == [(fitted, (0.62, 0.72), "smooth")]
-    monkeypatch.setattr(steady, "steady_kv", solve)
-    # A fitted dead band that covers the step: a warning saying so, no estimate.
-    wide = dataclasses.replace(fitted, actuator=dataclasses.replace(fitted.actuator, u_overlap=2.0))
-    recorded["nl_report"] = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, params=wide)
+    assert given == [(fitted, "smooth"), (fitted, offsets, "smooth")]
+    monkeypatch.setattr(steady, "steady_offsets", solve_offsets)
+    monkeypatch.setattr(steady, "steady_kv", solve_kv)
+    # Not identified: neither the actuator nor the model's offsets and K_v go into the set.
+    recorded["nl_report"] = dataclasses.replace(recorded["nl_report"], fit_percent_validation=10.0)
+    result = pipeline.identify(_random_log(), thesis)
+    assert "V_hi" in result.stages[-1].estimates and result.params.actuator == thesis.actuator
+    assert (result.params.linear.Kv, result.params.control.V_hi) == (0.5, 0.62)
+    # A fitted set with no steady sliding (a load past what the supply lifts): a warning saying
+    # why, no estimate.
+    act = fitted.actuator
+    heavy = dataclasses.replace(fitted, actuator=dataclasses.replace(act, F_load=2 * (act.P_supply - act.P_atm) * act.area_A))
+    recorded["nl_report"] = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1}, params=heavy)
     nl = pipeline.identify(_random_log(), thesis).stages[-1]
-    assert "Kv_ext" not in nl.estimates and "steady_state" not in nl.extra
-    assert nl.warnings == ["no K_v from the model's steady state: extending (u = 0.5 V past the offset 0.62 V): "
-                           "u_valve = 6.12 V is inside the model's dead band [2.913, 6.913] V: the valve is shut, "
-                           "the piston does not slide steadily"]
+    assert "Kv_ext" not in nl.estimates and "V_hi" not in nl.estimates and "steady_state" not in nl.extra
+    assert len(nl.warnings) == 1 and nl.warnings[0].startswith(
+        "no K_v from the model's steady state: no valve voltage found at which the model slides steadily at +0.025 m/s")
     # No parameter set: the report as the fit gave it.
     recorded["nl_report"] = bare = FitReport("nonlinear", {"a": 1.0}, {"a": 0.1})
     assert pipeline.identify(_random_log(), thesis).stages[-1] is bare
+
+
+def test_nonlinear_stage_reads_kv_at_given_offsets(recorded, thesis):
+    # Offsets measured on ramps of the rig (given): K_v at those, no offsets of the model's among
+    # the estimates, and those offsets with the mean K_v in the identified set.
+    fitted = recorded["nl_report"].params
+    result = pipeline.identify(_random_log(), thesis, offsets=(0.57, 0.63), friction="smooth")
+    nl = result.stages[-1]
+    gain = steady.steady_kv(fitted, offsets=(0.57, 0.63), friction="smooth")
+    assert (nl.estimates["Kv_ext"], nl.estimates["Kv_ret"]) == (gain.Kv_ext, gain.Kv_ret)
+    assert "V_hi" not in nl.estimates and "V_low" not in nl.std and nl.extra["steady_state"] == gain.to_dict()
+    params = result.params
+    assert (params.control.V_hi, params.cylinders[0].V_low) == (0.57, 0.63)
+    assert params.linear.Kv == pytest.approx(0.5 * (gain.Kv_ext + gain.Kv_ret), rel=1e-15)
 
 
 def test_step_stage_offsets_and_kv_start_the_linear_stage(recorded, monkeypatch, thesis):
@@ -298,10 +331,13 @@ def test_step_stage_offsets_and_kv_start_the_linear_stage(recorded, monkeypatch,
     # Offsets read off the steps: they and the steps' K_v start both linear fits.
     recorded["step_report"] = FitReport("step", {"Kv": 0.45, "V_hi": 0.52, "V_low": 0.66}, {"Kv": 0.01})
     result = pipeline.identify(_random_log(), thesis, stroke=0.9)
-    assert given == [(None, None, 0.9)] and [r.method for r in result.stages] == ["step", "linear"]
+    assert given == [(None, None, 0.9)] and [r.method for r in result.stages] == ["step", "linear", "nonlinear"]
     assert [(s.linear.Kv, s.linear.V_hi, s.linear.V_low) for s, _ in recorded["linear"]] == [(0.45, 0.52, 0.66)] * 2
-    assert result.skipped["nonlinear"] == "a step log: the nonlinear model is fitted to a random input"
-    assert recorded["nonlinear"] == []
+    # On a step log the nonlinear stage fits the first two thirds whatever nonlinear_seconds says.
+    assert "nonlinear" not in result.skipped and recorded["nonlinear"][0][1]["fit_seconds"] is None
+    recorded["nonlinear"].clear()
+    pipeline.identify(_random_log(), thesis, nonlinear_seconds=5.0)
+    assert recorded["nonlinear"][0][1]["fit_seconds"] is None
     # Offsets given and not read off the steps: the given ones go on.
     recorded["linear"].clear()
     recorded["step_report"] = FitReport("step", {"Kv": 0.45}, {"Kv": 0.01})

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from msplab.identification import steady
-from msplab.identification.steady import TOLERANCE, NoSteadyState, steady_kv, steady_state
+from msplab.identification.steady import TOLERANCE, NoSteadyState, steady_kv, steady_offset, steady_offsets, steady_state
+from msplab.identification.steps import OFFSET_VELOCITY
 from msplab.models.parameters import G
 from msplab.twin import Twin
 
@@ -67,33 +68,24 @@ def test_twin_on_a_long_stroke_heads_for_the_steady_state(thesis):
         assert np.all(np.diff(ratio) < 0) and 1.0 < ratio[-1] < 1.01
 
 
-def test_inside_the_dead_band_is_an_error(thesis):
-    # 0.05 V past V_hi = 0.59 V is 5.64 V, inside the calibrated valve's overlap around its null
-    # (5 + u_null +- u_overlap): no flow path is open, so there is no steady sliding.
+def test_inside_the_overlap_the_rounded_edges_still_slide(thesis):
+    # 0.05 V past V_hi = 0.59 V is 5.64 V, 14 mV inside the calibrated valve's overlap
+    # (5 + u_null +- u_overlap): its metering edges are rounded over u_edge = 0.1 V, so flow passes
+    # there and the model slides steadily (the twin, started at the state, stays at it); the
+    # retracting step 0.1 V past a V_low of 0.5 V, 4.4 V, 0.26 V inside the overlap, still slides
+    # at a few mm/s; the null itself drives neither way.
     act = thesis.actuator
-    lo, hi = 5.0 + act.u_null - act.u_overlap, 5.0 + act.u_null + act.u_overlap
-    assert lo < 5.0 + thesis.linear.V_hi + 0.05 < hi
-    with pytest.raises(NoSteadyState, match=rf"extending \(u = 0.05 V past the offset 0.59 V\): u_valve = 5.64 V is inside "
-                                            rf"the model's dead band \[{lo:.4g}, {hi:.4g}\] V"):
-        steady_kv(thesis, u=0.05)
-    with pytest.raises(NoSteadyState, match="dead band"):
-        steady_state(act, hi - 1e-3, 0.1)
-    # the retracting step 0.1 V past a V_low of 0.5 V is 4.4 V, inside too; the error names that direction
-    assert lo < 5.0 - 0.5 - 0.1 < hi
-    with pytest.raises(NoSteadyState, match=r"^retracting \(u = 0.1 V past the offset 0.5 V\): u_valve = 4.4 V is inside"):
-        steady_kv(thesis, u=0.1, offsets=(1.0, 0.5))
-
-
-def test_the_dead_band_edge_is_inside_it(thesis):
-    # On a valve with its null at 5 V and a 0.5 V overlap the edges 5 +- 0.5 V are exact in floating
-    # point (|u - 5| == 0.5); the docstring's band is closed, so they are refused. The model's valve
-    # is rounded over u_edge = 0.1 V, so at the edge it has a sliding root (measured on the thesis
-    # valve: 0.033 m/s 1e-9 V past the edge), which an open band would return.
-    edge = dataclasses.replace(thesis.actuator, u_null=0.0, u_overlap=0.5)
-    for u_valve, guess in ((5.5, 0.03), (4.5, -0.03)):
-        assert abs(u_valve - (5.0 + edge.u_null)) == edge.u_overlap
-        with pytest.raises(NoSteadyState, match=rf"u_valve = {u_valve:g} V is inside the model's dead band \[4.5, 5.5\] V"):
-            steady_state(edge, u_valve, guess)
+    centre = 5.0 + act.u_null
+    lo, hi = centre - act.u_overlap, centre + act.u_overlap
+    assert lo < 5.0 + thesis.linear.V_hi + 0.05 < hi and lo < 5.0 - 0.5 - 0.1 < hi
+    inside = steady_kv(thesis, u=0.05).extending
+    z0 = np.array([0.5 * act.stroke, inside.velocity, inside.p_A, inside.p_B])
+    run = Twin([act], compiled=False).simulate(np.full(100, inside.u_valve), z0)
+    assert 0.01 < inside.velocity < 0.05 and np.abs(run.xdot[:, 0] - inside.velocity).max() < NEWTON_TOL
+    slow = steady_kv(thesis, u=0.1, offsets=(1.0, 0.5)).retracting
+    assert -0.01 < slow.velocity < -0.001
+    with pytest.raises(NoSteadyState, match=rf"u_valve = {centre:.4g} V is the model's valve null \(5 \+ u_null\): it drives neither way"):
+        steady_state(act, centre, 0.1)
 
 
 def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
@@ -220,3 +212,55 @@ def test_newton_start_does_not_choose_the_state(thesis):
     for guess in (0.01, 0.05, 1.0, 3.0):
         other = steady_state(thesis.actuator, s.u_valve, guess)
         assert other.velocity == pytest.approx(s.velocity, rel=1e-9) and other.p_A == pytest.approx(s.p_A, rel=1e-9)
+
+
+def test_offsets_are_where_the_twin_slides_at_2p5_cm_s(thesis):
+    # The thesis's offset rule (2.5 cm/s) on the model's steady state: the twin (implicit Euler,
+    # Moreau's stick-slip), started at the solved state at that constant voltage, stays at 2.5 cm/s
+    # to its Newton tolerance and its pressures within 100 steps' worth of it (1e-6 bar a step);
+    # steady_state at that voltage gives the velocity back. The thesis valve's steady offsets
+    # (measured 0.625 / 0.807 V) are not Table 7.1's 0.59 / 0.78 V, which the valve was
+    # calibrated to read on a ramp (a moving, stick-slipping piston), so they are not asserted
+    # against it; a faster rule opens the valve further.
+    act = thesis.actuator
+    V_hi, V_low = steady_offsets(thesis)
+    for d, offset in ((1.0, V_hi), (-1.0, V_low)):
+        s = steady_offset(act, d)
+        assert s.u_valve == 5.0 + d * offset and s.velocity == d * OFFSET_VELOCITY
+        z0 = np.array([0.5 * act.stroke, s.velocity, s.p_A, s.p_B])
+        run = Twin([act], compiled=False).simulate(np.full(100, s.u_valve), z0)
+        assert np.abs(run.xdot[:, 0] - s.velocity).max() < NEWTON_TOL
+        assert np.abs(run.p_A[:, 0] - s.p_A).max() < 100 * NEWTON_TOL * 1e5
+        assert np.abs(run.p_B[:, 0] - s.p_B).max() < 100 * NEWTON_TOL * 1e5
+        assert steady_state(act, s.u_valve, d * 0.01).velocity == pytest.approx(s.velocity, rel=1e-9)
+        assert d * (steady_offset(act, d, velocity=0.05).u_valve - s.u_valve) > 0.05
+
+
+def test_offsets_of_other_valves(thesis):
+    # Edges not rounded, no overlap, a wide overlap about a shifted null: each offset is the voltage
+    # where steady_state slides at 2.5 cm/s, on its own side of the null.
+    act = thesis.actuator
+    for valve in (dict(u_edge=0.0), dict(u_overlap=0.0), dict(u_null=0.3, u_overlap=1.2)):
+        other = dataclasses.replace(act, **valve)
+        for d in (1.0, -1.0):
+            s = steady_offset(other, d)
+            assert d * (s.u_valve - 5.0 - other.u_null) > 0
+            assert steady_state(other, s.u_valve, d * 0.01).velocity == pytest.approx(d * OFFSET_VELOCITY, rel=1e-9)
+
+
+def test_offset_errors_say_why(thesis):
+    act = thesis.actuator
+    # A load past what the supply lifts: no voltage slides it out; every start named.
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    load = dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G)
+    with pytest.raises(NoSteadyState, match=r"no valve voltage found at which the model slides steadily at \+0.025 m/s "
+                                            r"\(Newton from 0.01, 0.2, 0.8 V past the dead band's edge; last: v 0.025 m/s"):
+        steady_offset(load, 1.0)
+    # A rule so slow that the sticking law holds the piston.
+    with pytest.raises(NoSteadyState, match=r"the zero-rate state is the piston stuck \(v 1e-09 m/s"):
+        steady_offset(act, 1.0, velocity=1e-9)
+    for bad, match in (((0.0,), r"direction = 0.0: must be \+1 \(extending\) or -1 \(retracting\)"),
+                       ((1.0, -0.025), r"velocity = -0.025 m/s: must be finite and > 0"),
+                       ((1.0, float("nan")), r"velocity = nan m/s: must be finite and > 0")):
+        with pytest.raises(ValueError, match=match):
+            steady_offset(act, *bad)

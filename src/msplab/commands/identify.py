@@ -68,6 +68,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="--method nonlinear: also fit the valve's dead band (overlap, null, edge; --method auto always does)",
     )
     parser.add_argument(
+        "--no-nonlinear", action="store_true",
+        help="--method auto: stop after the linear model (its offsets, K_v, w_n and zeta are what the "
+        "SLMC is designed from; the nonlinear stage takes about a minute on a 60 s log)",
+    )
+    parser.add_argument(
         "--budget", type=finite_positive, default=120.0,
         help="wall-time budget of the nonlinear fit, s (default 120; past it the fit stops, not identified)",
     )
@@ -85,6 +90,8 @@ def _identify(args: argparse.Namespace) -> int:
         return _emps(args, path)
     if args.method == "load" and realdata.is_zillen(path):
         return _zillen(args, path)
+    if args.no_nonlinear and args.method != "auto":
+        raise CliError(f"--no-nonlinear: only with --method auto (got --method {args.method})")
     log = read_can_log(path) if path.suffix.lower() in CAN_LOG_SUFFIXES else read_log(path, params.actuator.stroke)
     if args.cylinder == "all":
         if args.method != "auto":
@@ -140,7 +147,7 @@ def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
     for i in cylinders:
         results.append(pipeline.identify(
             log.cylinder(i), params, cylinder=i, nonlinear_budget=args.budget, friction=args.friction,
-            supply=args.supply, offsets=_offsets(args),
+            supply=args.supply, offsets=_offsets(args), run_nonlinear=not args.no_nonlinear,
         ))
     merged = results[0].params
     table = list(merged.cylinders)

@@ -10,16 +10,19 @@
 4. **nonlinear** model (:func:`msplab.identification.nonlinear.fit_nonlinear`) with the valve's
    dead band free, started from the linear one (:func:`nonlinear_start`), with up to three
    starts while one fails, under one wall-time budget; the friction law is a choice and the
-   supply pressure is given, logged or fitted. Its report adds K_v per direction from the fitted
-   model's steady state at the linear stage's offsets (:func:`with_steady_kv`): the steady gain
-   a step log's short holds do not show where the chambers' slow mode outlasts them.
+   supply pressure is given, logged or fitted. Its report adds K_v per direction from the
+   fitted model's steady state (:func:`with_steady_kv`), at the given offsets or else at the
+   model's own: the steady gain a step log's short holds do not show where the chambers' slow
+   mode outlasts them. When the stage is identified, its actuator, those offsets and the mean
+   of the two K_v go into the parameter set (w_n and zeta stay the linear stage's).
 
 What a log supports: a ramp log (valve moving away from 5 V in small monotone increments)
-gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 (and,
-being a response to a known input, stage 3); any other log (a random input) gives stages
-3 and 4. A stage's report is "not identified" for the reasons of
-:attr:`msplab.identification.fitting.FitReport.reasons`; the pipeline is identified when
-every stage that ran is.
+gives stage 1; a log that rests at 5 V between holds of one voltage gives stage 2 and, being
+a response to a known input, stages 3 and 4 (stage 4 then fits the first two thirds of the
+log: the holds are short and 15 s holds 7 steps, on which the LuGre rig of the tests validated
+at 73 % against 93 %); any other log (a random input) gives stages 3 and 4. A stage's report
+is "not identified" for the reasons of :attr:`msplab.identification.fitting.FitReport.reasons`;
+the pipeline is identified when every stage that ran is.
 """
 
 from __future__ import annotations
@@ -141,25 +144,30 @@ def nonlinear_start(params: Parameters, prior: Parameters, linear: dict) -> Para
     ))
 
 
-def with_steady_kv(report: FitReport, linear: dict, friction: str) -> FitReport:
-    """The nonlinear ``report`` with K_v per direction from its fitted model's steady state.
+def with_steady_kv(report: FitReport, friction: str, offsets: tuple[float, float] | None = None) -> FitReport:
+    """The nonlinear ``report`` with K_v per direction of its fitted model's steady state.
 
-    :func:`msplab.identification.steady.steady_kv` of ``report.params`` at the linear estimates'
-    offsets ``linear["V_hi"]``, ``linear["V_low"]`` (V: those the identified set's friction
-    function uses): ``Kv_ext``, ``Kv_ret`` (m/(V s); no standard error, NaN) in the estimates and
-    both steady states in ``extra["steady_state"]``; where the model has no steady state there, a
-    warning saying why instead. A report without a parameter set is returned as it is.
+    K_v is the model's (:func:`msplab.identification.steady.steady_kv`: the +-0.5 V steps past
+    the offsets) at ``offsets`` (V_hi, V_low V, measured: ramps of the same rig) or, when None,
+    at the model's own offsets by the thesis's rule (:func:`msplab.identification.steady.steady_offsets`:
+    the valve voltages at which it slides steadily at 2.5 cm/s), which then join the estimates
+    as ``V_hi``, ``V_low`` (V). ``Kv_ext``, ``Kv_ret`` (m/(V s)) in the estimates, no standard
+    error (NaN), the solve in ``extra["steady_state"]``. Where the model has no such steady
+    state, a warning saying why instead. A report without a parameter set is returned as it is.
     """
     if report.params is None:
         return report
     try:
-        gain = steady.steady_kv(report.params, offsets=(linear["V_hi"], linear["V_low"]), friction=friction)
+        at = offsets if offsets is not None else steady.steady_offsets(report.params, friction=friction)
+        gain = steady.steady_kv(report.params, offsets=at, friction=friction)
     except steady.NoSteadyState as err:
         return dataclasses.replace(report, warnings=[*report.warnings, f"no K_v from the model's steady state: {err}"])
+    derived = {"V_hi": gain.V_hi, "V_low": gain.V_low} if offsets is None else {}
+    derived |= {"Kv_ext": gain.Kv_ext, "Kv_ret": gain.Kv_ret}
     return dataclasses.replace(
         report,
-        estimates={**report.estimates, "Kv_ext": gain.Kv_ext, "Kv_ret": gain.Kv_ret},
-        std={**report.std, "Kv_ext": float("nan"), "Kv_ret": float("nan")},
+        estimates={**report.estimates, **derived},
+        std={**report.std, **dict.fromkeys(derived, float("nan"))},
         extra={**report.extra, "steady_state": gain.to_dict()},
     )
 
@@ -200,10 +208,10 @@ def identify(
         Supply pressure, Pa, if known (else the log's, else fitted by stage 4).
     offsets : (float, float) or None
         (V_hi, V_low), V, from a ramp log of the same rig; used in place of stage 1 when the log
-        has no ramps.
+        has no ramps, and where stage 4 reads its model's K_v.
     nonlinear_seconds : float or None
-        Stage 4 fits the first this many seconds of the log and holds out the rest (None: the
-        first two thirds, as the linear stage).
+        On a random-input log stage 4 fits the first this many seconds of the log and holds out
+        the rest (None: the first two thirds, as the linear stage, and always on a step log).
     substeps : int
         Implicit-Euler steps per 10 ms sample of stage 4 (5 steps as the twin; 2 runs about
         three times faster, at the cost of the friction bias its docstring gives on twin logs).
@@ -247,19 +255,21 @@ def identify(
     stages.append(best)
     lin = best.estimates
     out = _with_linear(best.params, lin["Kv"], lin["V_hi"], lin["V_low"], cylinder)
-    if step is not None:
-        skipped["nonlinear"] = "a step log: the nonlinear model is fitted to a random input"
-    elif not run_nonlinear:
+    if not run_nonlinear:
         skipped["nonlinear"] = "not asked for"
     else:
         nl = nonlinear.fit_nonlinear(
             log, nonlinear_start(out, params, lin), budget=nonlinear_budget, valve=True,
             friction=friction, supply=supply, fit_mass=False, substeps=substeps, starts=3,
-            fit_seconds=nonlinear_seconds,
+            fit_seconds=nonlinear_seconds if step is None else None,
         )
-        nl = with_steady_kv(nl, lin, friction)
+        nl = with_steady_kv(nl, friction, offsets)
         stages.append(nl)
         if nl.params is not None and nl.identified:
             out = dataclasses.replace(out, actuator=nl.params.actuator)
+            if "Kv_ext" in nl.estimates:
+                e = nl.estimates
+                at = offsets if offsets is not None else (e["V_hi"], e["V_low"])
+                out = _with_linear(out, 0.5 * (e["Kv_ext"] + e["Kv_ret"]), *at, cylinder)
     out = dataclasses.replace(out, name=f"auto identification of {log.source}")
     return PipelineResult(stages, skipped, out)
