@@ -267,9 +267,8 @@ def identify(
         stages.append(nl)
         if nl.params is not None and nl.identified:
             out = dataclasses.replace(out, actuator=nl.params.actuator)
-            if "Kv_ext" in nl.estimates:
-                e = nl.estimates
-                at = offsets if offsets is not None else (e["V_hi"], e["V_low"])
-                out = _with_linear(out, 0.5 * (e["Kv_ext"] + e["Kv_ret"]), *at, cylinder)
+            if "steady_state" in nl.extra:  # the offsets K_v was read at, given or the model's
+                g = nl.extra["steady_state"]
+                out = _with_linear(out, 0.5 * (g["Kv_ext"] + g["Kv_ret"]), g["V_hi"], g["V_low"], cylinder)
     out = dataclasses.replace(out, name=f"auto identification of {log.source}")
     return PipelineResult(stages, skipped, out)
