@@ -111,7 +111,8 @@ def test_step_log_gives_every_step(name):
     "and is refused; with its slow time constant scaled as 1/|v| per step it still leaves 0.31-0.97 mm and per-step "
     "asymptotes of 0.76-1.79 times steady; fitting each step from its window with the rig's own slow eigenvalue "
     "(an oracle) gives 0.37-1.36 times steady; even the noise-free true velocity, a free exponential fitted over each "
-    "hold's second half, extrapolates to 0.84-0.97 (ext) and 0.97-1.20 (ret) times steady, or diverges (4 of 19 steps)"))
+    "hold's second half, extrapolates to 0.84-0.97 (ext) and 0.97-1.20 (ret) times steady, or diverges (4 of 19 steps); "
+    "the nonlinear model fitted to the same log holds it (test_auto_step_log_kv_from_the_nonlinear_model_within_5_percent)"))
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_step_log_kv_within_5_percent(name):
     # The key is the rig's steady velocity per volt (plants.key_kv: its equations solved for zero
@@ -365,10 +366,10 @@ def test_nonlinear_steady_state_kv_within_5_percent(name):
     # chamber model fitted across the log holds the steady velocity the 0.4-1 s holds of the step
     # log cannot show (test_step_log_kv_within_5_percent). Measured SMALL 0.4476 / 0.3857 against
     # 0.4390 / 0.3828 (+1.9 / +0.8 %, fit converged, validation 97 %); HEAVY, whose fit has a biased
-    # supply (test_auto_nonlinear_on_random_log) and on this loaded machine stops at its 300 s wall
-    # budget: 0.7048 / 0.6232 against 0.7260 / 0.6178 (-2.9 / +0.9 %; 362 iterations, supply
-    # 10.1 bar against 8.5, not identified), and -1.6 / +0.3 % from the 879-iteration fit before
-    # the Hessian switch (supply 9.3 bar): the steady gain is better determined than the supply.
+    # supply (test_auto_nonlinear_on_random_log): 0.7147 / 0.6192 against 0.7260 / 0.6178 (-1.6 /
+    # +0.2 %; 460 iterations, supply 9.30 bar against 8.5), and -2.9 / +0.9 % from a fit stopped by
+    # its 300 s wall budget on a loaded machine (supply 10.1 bar): the steady gain is better
+    # determined than the supply.
     nl = _random_log_identified(name).stages[-1]
     offsets, (kv_ext, kv_ret) = _keys(name)
     gain = steady.steady_kv(nl.params, offsets=offsets, friction=nl.extra["friction"])

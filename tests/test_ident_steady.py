@@ -115,7 +115,8 @@ def test_a_stuck_piston_is_no_steady_state(thesis):
     act = thesis.actuator
     lift = (act.P_supply - act.P_atm) * act.area_A
     stuck = dataclasses.replace(act, F_load=lift - 5.0 - act.mass_load * G)
-    with pytest.raises(NoSteadyState, match=r"6.09 V the zero-rate state is the piston stuck .* inside the friction clamp's "
+    with pytest.raises(NoSteadyState, match=r"6.09 V the zero-rate state is the piston stuck \(v [0-9.e+-]+ m/s, p_A [0-9.e+]+ Pa, "
+                                            r"p_B [0-9.e+]+ Pa, residual [0-9.e+-]+: the sticking law's .* inside the friction clamp's "
                                             r"rounding F_round = 0.05 N\): no steady sliding"):
         steady_state(stuck, 6.09, 0.01)
 
@@ -253,14 +254,52 @@ def test_offset_errors_say_why(thesis):
     # A load past what the supply lifts: no voltage slides it out; every start named.
     lift = (act.P_supply - act.P_atm) * act.area_A
     load = dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G)
+    # The last start's iterates end with the logistic pressures at their limits (p_A at supply, p_B at
+    # atmosphere), as steady_state's do there.
     with pytest.raises(NoSteadyState, match=r"no valve voltage found at which the model slides steadily at \+0.025 m/s "
-                                            r"\(Newton from 0.01, 0.2, 0.8 V past the dead band's edge; last: v 0.025 m/s"):
+                                            r"\(Newton from 0.01, 0.2, 0.8 V past the dead band's edge; last: v 0.025 m/s, "
+                                            + re.escape(f"p_A {act.P_supply:.4g} Pa, p_B {act.P_atm:.4g} Pa")):
         steady_offset(load, 1.0)
     # A rule so slow that the sticking law holds the piston.
     with pytest.raises(NoSteadyState, match=r"the zero-rate state is the piston stuck \(v 1e-09 m/s"):
         steady_offset(act, 1.0, velocity=1e-9)
     for bad, match in (((0.0,), r"direction = 0.0: must be \+1 \(extending\) or -1 \(retracting\)"),
                        ((1.0, -0.025), r"velocity = -0.025 m/s: must be finite and > 0"),
+                       ((1.0, 0.0), r"velocity = 0.0 m/s: must be finite and > 0"),
                        ((1.0, float("nan")), r"velocity = nan m/s: must be finite and > 0")):
         with pytest.raises(ValueError, match=match):
             steady_offset(act, *bad)
+
+
+def test_offsets_use_the_friction_law_asked_for(thesis):
+    # The smooth law's offsets are its own steady_offset's, not the stick-slip law's: at 2.5 cm/s
+    # the laws' friction differs a little (measured 67 and 61 uV apart), far beyond the 1e-10
+    # tolerance the voltages are solved to.
+    act = thesis.actuator
+    smooth = steady_offsets(thesis, friction="smooth")
+    assert smooth == (steady_offset(act, 1.0, friction="smooth").u_valve - 5.0, 5.0 - steady_offset(act, -1.0, friction="smooth").u_valve)
+    assert min(abs(a - b) for a, b in zip(smooth, steady_offsets(thesis))) > 1e-6
+
+
+def test_gain_errors_name_the_direction(thesis):
+    # A load past the lift stops the extending step; an offset that puts the retracting step on the
+    # valve's null (u_null = 0: 5 - (-0.5) - 0.5 = 5 V exactly) stops that one.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    load = dataclasses.replace(thesis, actuator=dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G))
+    with pytest.raises(NoSteadyState, match=r"^extending \(u = 0.5 V past the offset 0.59 V\): at u_valve = 6.09 V Newton found no steady state"):
+        steady_kv(load)
+    centred = dataclasses.replace(thesis, actuator=dataclasses.replace(act, u_null=0.0))
+    with pytest.raises(NoSteadyState, match=r"^retracting \(u = 0.5 V past the offset -0.5 V\): u_valve = 5 V is the model's valve null"):
+        steady_kv(centred, offsets=(0.59, -0.5))
+
+
+def test_failed_solves_print_nothing(thesis, capfd):
+    # Newton's NaN iterates (a load past the lift) are refused by the checks; CasADi's evaluation
+    # warnings would only repeat them on stderr, once per iteration.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    load = dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G)
+    with pytest.raises(NoSteadyState):
+        steady_state(load, 6.09, 0.3)
+    assert capfd.readouterr() == ("", "")
