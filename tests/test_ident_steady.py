@@ -142,6 +142,27 @@ def test_newton_ending_off_a_root_is_no_steady_state(thesis):
     assert np.isfinite(v) and act.P_atm <= p_B < p_A <= act.P_supply and left > 1e6 * TOLERANCE  # printed to 4 digits
 
 
+def test_newton_stopped_at_its_iteration_limit_is_no_steady_state(thesis):
+    # Retracting 0.01 V past the dead band's edge the model slides at 3.4 cm/s (Newton from -1 cm/s;
+    # the state balances the forces (5.16) with the stick-slip limit to 1e-6 of the lift). From -1 m/s,
+    # 30 times that, Newton creeps towards a point where its Jacobian is singular (v -0.876 m/s, p_A's
+    # logistic saturating at atmosphere; measured: residual 0.2834 after 20 iterations, 0.2804 after
+    # 100) and stops at its 100-iteration limit (CasADi's max_iteration_reached): that is an error
+    # saying Newton found no steady state, with its end point, not CasADi's own RuntimeError.
+    act = thesis.actuator
+    lift = (act.P_supply - act.P_atm) * act.area_A
+    u_valve = 5.0 + act.u_null - act.u_overlap - 0.01
+    s = steady_state(act, u_valve, -0.01)
+    limit = act.F_coulomb + (act.F_static - act.F_coulomb) * np.exp(-((s.velocity / act.v_stribeck) ** 2))
+    pushed = s.p_A * act.area_A - s.p_B * act.area_B - act.P_atm * act.area_rod - act.F_load - act.mass_load * G
+    assert -0.05 < s.velocity < 0 and abs(pushed + limit - act.beta * s.velocity) < 1e-6 * lift
+    with pytest.raises(NoSteadyState, match=rf"at u_valve = {u_valve:.4g} V Newton found no steady state from -1 m/s") as err:
+        steady_state(act, u_valve, -1.0)
+    found = re.search(r"\(v ([^ ]+) m/s, p_A ([^ ]+) Pa, p_B ([^ ]+) Pa, residual ([^)]+)\)", str(err.value))
+    v, p_A, p_B, left = (float(g) for g in found.groups())
+    assert v < 10 * s.velocity and act.P_atm <= p_A < p_B <= act.P_supply and left > 1e6 * TOLERANCE
+
+
 def test_the_friction_law_is_the_one_asked_for(thesis):
     # Slow (0.07 V past V_hi: 0.036 m/s), where the laws part: the smooth law's state balances the
     # forces (5.16) with Brown & McPhee's F_f = F_df tanh(10 v/v_s) + (F_sf - F_df) z / (z^2/4 + 3/4)^2,
