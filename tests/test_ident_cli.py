@@ -3,6 +3,8 @@
 import json
 
 from msplab.cli import main
+from msplab.identification import fitting, nonlinear, pipeline
+from msplab.models.parameters import preset
 
 
 def test_experiment_and_identify_ramp(tmp_path, capsys):
@@ -41,3 +43,24 @@ def test_no_nonlinear_only_with_auto(tmp_path, capsys):
     capsys.readouterr()
     assert main(["identify", str(log), "--method", "ramp", "--no-nonlinear"]) == 2
     assert "--no-nonlinear: only with --method auto (got --method ramp)" in capsys.readouterr().err
+
+
+def test_substeps_reach_the_nonlinear_fits(tmp_path, capsys, monkeypatch):
+    # --substeps goes to the auto pipeline and to --method nonlinear (default 5, the twin's); not a
+    # whole number >= 1 is refused by the parser.
+    log = tmp_path / "ramps.csv"
+    assert main(["experiment", "ramps", "--out", str(log), "--seed", "1"]) == 0
+    seen = []
+    result = pipeline.PipelineResult([fitting.FitReport("ramp", {"V_hi": 0.6}, {"V_hi": 0.01})], params=preset("thesis"))
+    monkeypatch.setattr(pipeline, "identify", lambda *a, **k: seen.append(("auto", k["substeps"])) or result)
+    monkeypatch.setattr(nonlinear, "fit_nonlinear", lambda *a, **k: seen.append(("nonlinear", k["substeps"])) or result.stages[0])
+    for method, args in (("auto", ["--substeps", "2"]), ("auto", []), ("nonlinear", ["--substeps", "3"])):
+        main(["identify", str(log), "--method", method, *args])
+    assert seen == [("auto", 2), ("auto", 5), ("nonlinear", 3)]
+    capsys.readouterr()
+    for bad in ("0", "1.5"):
+        try:
+            code = main(["identify", str(log), "--method", "auto", "--substeps", bad])
+        except SystemExit as exit_:
+            code = exit_.code
+        assert code == 2 and f"argument --substeps: '{bad}': must be a whole number >= 1" in capsys.readouterr().err

@@ -73,6 +73,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SLMC is designed from; the nonlinear stage takes about a minute on a 60 s log)",
     )
     parser.add_argument(
+        "--substeps", type=_substeps, default=5,
+        help="implicit-Euler steps per 10 ms sample of the nonlinear fit (default 5, as the twin; 2 runs "
+        "about three times faster, as benchmarks/bench_identification.py does)",
+    )
+    parser.add_argument(
         "--budget", type=finite_positive, default=120.0,
         help="wall-time budget of the nonlinear fit, s (default 120; past it the fit stops, not identified)",
     )
@@ -111,7 +116,8 @@ def _identify(args: argparse.Namespace) -> int:
         report = linearfit.fit_linear(log, params)
     elif args.method == "nonlinear":
         report = nonlinear.fit_nonlinear(
-            log, params, budget=args.budget, valve=args.fit_dead_band, friction=args.friction, supply=args.supply
+            log, params, budget=args.budget, valve=args.fit_dead_band, friction=args.friction, supply=args.supply,
+            substeps=args.substeps,
         )
     else:
         report = load.fit_load_log(log, params.actuator)
@@ -124,6 +130,17 @@ def _identify(args: argparse.Namespace) -> int:
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
+
+
+def _substeps(text: str) -> int:
+    """``--substeps``: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number >= 1")
+    return value
 
 
 def _cylinder(text: str) -> int | str:
@@ -147,7 +164,7 @@ def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
     for i in cylinders:
         results.append(pipeline.identify(
             log.cylinder(i), params, cylinder=i, nonlinear_budget=args.budget, friction=args.friction,
-            supply=args.supply, offsets=_offsets(args), run_nonlinear=not args.no_nonlinear,
+            supply=args.supply, offsets=_offsets(args), run_nonlinear=not args.no_nonlinear, substeps=args.substeps,
         ))
     merged = results[0].params
     table = list(merged.cylinders)
