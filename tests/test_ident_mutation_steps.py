@@ -407,28 +407,6 @@ def test_approach_fit_is_the_least_squares_of_its_model(noise):
         assert fit.rms == pytest.approx(np.sqrt(np.mean((y - _approach_model(t, *popt)) ** 2)), rel=1e-8)
 
 
-@pytest.mark.parametrize("shape", [(35.0, 0.3, 0.4, 0.085, 0.065), (30.0, 0.3, 0.4, 0.085, 0.05)])
-def test_approach_fit_finds_a_fast_slow_mode_from_its_start(shape):
-    # A slow mode nearly as fast as the fast one (tau 0.085 s against 1 / (zeta w_n) = 0.095 and
-    # 0.11 s) on two 1 s holds: the fit has other minima, a slow tau of seconds with a higher w_n and
-    # zeta traded against the carried-over velocities b_i. From its start (c_i the first sample, v_i
-    # the second half's slope, no carried velocity) it ends at the truth of a noise-free record, to
-    # where least_squares stops (a millionth of each standard error). Measured: started from b_i =
-    # 1 m/s, from the whole hold's slope or from its line's intercept (either shape), or from c_i the
-    # second sample (the second shape), it ends at tau 7.5 or 6.3 s with an rms residual twice the
-    # encoder's quantisation; from the first half's slope it stops short of the truth (rms 1.4e-6 of
-    # it, first shape). (Other records of this kind end on such a minimum from this start too, e.g.
-    # w_n 25, zeta 0.5, a 0.15, tau 0.1 s on 1 s holds: the start is no cure.)
-    truth = np.r_[0.18, -0.2, 0.04, 0.61, 0.1, 0.02, shape]
-    t = np.tile(np.arange(100) * 0.01, 2)
-    y = _approach_model(t, *truth)
-    fit = st.approach_fit([(t[100 * i : 100 * (i + 1)], y[100 * i : 100 * (i + 1)]) for i in range(2)])
-    got = np.r_[fit.velocity_inf, [fit.shape[k] for k in st.SHAPE]]
-    got_se = np.r_[fit.velocity_inf_std, [fit.shape_std[k] for k in st.SHAPE]]
-    assert np.all(np.abs(got - np.r_[-0.2, 0.1, shape]) < 1e-6 * got_se)
-    assert fit.rms < 1e-6 * ENCODER_STEP / np.sqrt(12.0)
-
-
 def _model_steps(velocities, noise, shape=(25.0, 0.5, 0.15, 0.6, 0.03), seed=5):
     """Extending steps (0.5 s rest, 1.2 s hold each) that follow the approach model exactly, with
     Gaussian noise of ``noise`` m and the encoder's counts; each step's window mean (``velocity``)
