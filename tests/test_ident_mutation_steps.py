@@ -407,6 +407,23 @@ def test_approach_fit_is_the_least_squares_of_its_model(noise):
         assert fit.rms == pytest.approx(np.sqrt(np.mean((y - _approach_model(t, *popt)) ** 2)), rel=1e-8)
 
 
+def test_approach_fit_starts_where_its_docstring_says():
+    # The fit has other minima (a slow mode nearly as fast as the fast one: tau of seconds traded
+    # against the carried velocities b_i), so its start decides where it ends: c_i the first
+    # sample, v_i the slope of the hold's second half, b_i = 0, then the shape's start. Two holds
+    # that are lines of known slope in their second halves and bend in their first (so the whole
+    # hold's, the first half's and an intercept all read otherwise): 0.3 + 0.2 t + 0.1 (0.5 - t)^2
+    # before t = 0.5 s (first sample 0.325 m) and 0.8 - 0.15 t - 0.05 (0.3 - t)^2 before 0.3 s
+    # (first sample 0.7955 m).
+    holds = []
+    for n, c, v, bend, knee in ((100, 0.3, 0.2, 0.1, 0.5), (60, 0.8, -0.15, -0.05, 0.3)):
+        t = np.arange(n) * 0.01
+        holds.append((t, c + v * t + bend * np.clip(knee - t, 0.0, None) ** 2))
+    start = st._approach_start(holds)
+    assert start[:6] == pytest.approx([0.325, 0.2, 0.0, 0.7955, -0.15, 0.0], abs=1e-12)
+    assert np.array_equal(start[6:], st._SHAPE_START)
+
+
 def _model_steps(velocities, noise, shape=(25.0, 0.5, 0.15, 0.6, 0.03), seed=5):
     """Extending steps (0.5 s rest, 1.2 s hold each) that follow the approach model exactly, with
     Gaussian noise of ``noise`` m and the encoder's counts; each step's window mean (``velocity``)

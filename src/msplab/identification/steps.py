@@ -330,6 +330,18 @@ def unit_response(t: np.ndarray, wn: float, zeta: float, slow_fraction: float, t
     return np.where(s > 0.0, h, 0.0)
 
 
+def _approach_start(holds: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Start of :func:`approach_fit`: for each step c_i its first sample (m), v_inf_i the slope of
+    the second half of its hold (m/s), b_i = 0 (no slow velocity carried over), then the shape's
+    :data:`_SHAPE_START`. The fit has other minima where the slow mode is nearly as fast as the
+    fast one (tau of seconds traded against the b_i), so the start decides which it ends at."""
+    p0 = []
+    for t, y in holds:
+        tail = slice(len(t) // 2, None)
+        p0 += [y[0], np.polyfit(t[tail], y[tail], 1)[0], 0.0]
+    return np.concatenate([p0, _SHAPE_START])
+
+
 def approach_fit(holds: list[tuple[np.ndarray, np.ndarray]]) -> Approach:
     """Fit one direction's step responses jointly, ``y_i(t) = c_i + v_inf_i h(t) + b_i tau (1 - exp(-t/tau))``.
 
@@ -361,12 +373,7 @@ def approach_fit(holds: list[tuple[np.ndarray, np.ndarray]]) -> Approach:
         carried = tau * -np.expm1(-t_all / tau)
         return p[3 * which] + p[3 * which + 1] * cache[shape] + p[3 * which + 2] * carried - y_all
 
-    p0 = []
-    for t, y in holds:
-        tail = slice(len(t) // 2, None)
-        slope = np.polyfit(t[tail], y[tail], 1)[0]
-        p0 += [y[0], slope, 0.0]
-    p0 = np.concatenate([p0, _SHAPE_START])
+    p0 = _approach_start(holds)
     lo = np.concatenate([np.full(3 * n, -np.inf), _SHAPE_LOW])
     hi = np.concatenate([np.full(3 * n, np.inf), _SHAPE_HIGH])
     sol = least_squares(residual, p0, bounds=(lo, hi), x_scale="jac")
