@@ -3,8 +3,9 @@
 import json
 
 from msplab.cli import main
+from msplab.commands.identify import PRESET_PRIOR
 from msplab.identification import fitting, nonlinear, pipeline
-from msplab.models.parameters import preset
+from msplab.models.parameters import preset, save_json
 
 
 def test_experiment_and_identify_ramp(tmp_path, capsys):
@@ -64,3 +65,27 @@ def test_substeps_reach_the_nonlinear_fits(tmp_path, capsys, monkeypatch):
         except SystemExit as exit_:
             code = exit_.code
         assert code == 2 and f"argument --substeps: '{bad}': must be a whole number >= 1" in capsys.readouterr().err
+
+
+def test_nonlinear_fit_on_a_preset_prior_says_so(tmp_path, capsys, monkeypatch):
+    # The nonlinear fit holds areas, volumes, masses and load fixed; taken from a preset rather
+    # than the rig's own file, the report says so (measured: the LuGre rig of the tests fitted on
+    # the thesis preset is "identified" with its supply 7.1 bar against 5). Not with --params-file,
+    # nor when no nonlinear fit ran.
+    log, own = tmp_path / "ramps.csv", tmp_path / "rig.json"
+    assert main(["experiment", "ramps", "--out", str(log), "--seed", "1"]) == 0
+    save_json(preset("thesis"), own)
+    stages = {"nl": [fitting.FitReport("nonlinear", {"Cv": 1e-3}, {"Cv": 1e-5})],
+              "lin": [fitting.FitReport("linear", {"Kv": 0.6}, {"Kv": 0.01})]}
+    kind = []
+    monkeypatch.setattr(pipeline, "identify", lambda *a, **k: pipeline.PipelineResult(stages[kind[-1]], params=preset("thesis")))
+    monkeypatch.setattr(nonlinear, "fit_nonlinear", lambda *a, **k: stages["nl"][0])
+    warning = PRESET_PRIOR.format(name="thesis")
+    for method, which, extra, expected in (("auto", "nl", [], True), ("auto", "nl", ["--params-file", str(own)], False),
+                                           ("auto", "lin", [], False), ("nonlinear", "nl", [], True)):
+        kind.append(which)
+        capsys.readouterr()
+        main(["identify", str(log), "--method", method, *extra])
+        assert (f"warning: {warning}" in capsys.readouterr().out) is expected
+        main(["identify", str(log), "--method", method, "--json", *extra])
+        assert (warning in json.loads(capsys.readouterr().out).get("warnings", [])) is expected

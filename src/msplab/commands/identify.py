@@ -26,6 +26,18 @@ METHODS = ("auto", "step", "ramp", "linear", "nonlinear", "load")
 NOT_IDENTIFIED = 3
 """Exit code of a fit that cannot be trusted (``"identified": false`` and its reasons in --json)."""
 
+PRESET_PRIOR = (
+    "the nonlinear fit held the {name} preset's areas, volumes, masses and load fixed; if they are not the "
+    "rig's, its other estimates make up for them (the LuGre rig of the tests on the thesis preset: identified, "
+    "supply 7.1 bar against 5): give the rig's with --params-file"
+)
+"""Warning of a nonlinear fit whose fixed physical values came from a preset, not from the user."""
+
+
+def _prior_warnings(args: argparse.Namespace, ran_nonlinear: bool) -> list[str]:
+    """:data:`PRESET_PRIOR` when a nonlinear fit ran without ``--params-file``."""
+    return [PRESET_PRIOR.format(name=args.params)] if ran_nonlinear and not args.params_file else []
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``identify``."""
@@ -126,7 +138,11 @@ def _identify(args: argparse.Namespace) -> int:
             raise CliError(f"--save-params: the {args.method} fit gives no parameter set")
         save_json(report.params, args.save_params)
     out = {"log": str(path), "cylinder": args.cylinder, **report.to_dict()}
-    emit(args, out, report.summary())
+    text = report.summary()
+    for warning in _prior_warnings(args, args.method == "nonlinear"):
+        out["warnings"] = [*out.get("warnings", []), warning]
+        text += f"\nwarning: {warning}"
+    emit(args, out, text)
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
@@ -184,6 +200,10 @@ def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
             "cylinders": [{"cylinder": i + 1, **r.to_dict()} for i, r in zip(cylinders, results)],
         }
         text = "\n".join(f"cylinder {i + 1}\n{r.summary()}" for i, r in zip(cylinders, results))
+    prior = _prior_warnings(args, any(s.method == "nonlinear" for r in results for s in r.stages))
+    if prior:
+        out["warnings"] = prior
+        text += "".join(f"\nwarning: {w}" for w in prior)
     emit(args, out, text)
     if args.plot:
         _plot_log(args.plot, log.cylinder(cylinders[0]), results[0].stages[-1])
