@@ -59,12 +59,12 @@ def test_substeps_reach_the_nonlinear_fits(tmp_path, capsys, monkeypatch):
         main(["identify", str(log), "--method", method, *args])
     assert seen == [("auto", 2), ("auto", 5), ("nonlinear", 3)]
     capsys.readouterr()
-    for bad in ("0", "1.5"):
+    for bad, why in (("0", "'0': must be >= 1"), ("1.5", "'1.5' is not an integer")):
         try:
             code = main(["identify", str(log), "--method", "auto", "--substeps", bad])
         except SystemExit as exit_:
             code = exit_.code
-        assert code == 2 and f"argument --substeps: '{bad}': must be a whole number >= 1" in capsys.readouterr().err
+        assert code == 2 and f"argument --substeps: {why}" in capsys.readouterr().err
 
 
 def test_nonlinear_fit_on_a_preset_prior_says_so(tmp_path, capsys, monkeypatch):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from msplab.commands.common import (
-    CliError, add_output_options, add_params_options, emit, finite_positive, params_from_args, pyplot,
+    CliError, add_output_options, add_params_options, emit, finite_positive, integer_at_least, params_from_args, pyplot,
 )
 from msplab.identification import idim, linearfit, load, nonlinear, openloop, pipeline, realdata, steps
 from msplab.hardware.logs import read_can_log
@@ -85,7 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SLMC is designed from; the nonlinear stage takes about a minute on a 60 s log)",
     )
     parser.add_argument(
-        "--substeps", type=_substeps, default=5,
+        "--substeps", type=integer_at_least(1), default=5,
         help="implicit-Euler steps per 10 ms sample of the nonlinear fit (default 5, as the twin; 2 runs "
         "about three times faster, as benchmarks/bench_identification.py does)",
     )
@@ -146,17 +146,6 @@ def _identify(args: argparse.Namespace) -> int:
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
-
-
-def _substeps(text: str) -> int:
-    """``--substeps``: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number >= 1")
-    return value
 
 
 def _cylinder(text: str) -> int | str:
