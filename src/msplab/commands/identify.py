@@ -34,9 +34,14 @@ PRESET_PRIOR = (
 """Warning of a nonlinear fit whose fixed physical values came from a preset, not from the user."""
 
 
-def _prior_warnings(args: argparse.Namespace, ran_nonlinear: bool) -> list[str]:
-    """:data:`PRESET_PRIOR` when a nonlinear fit ran without ``--params-file``."""
-    return [PRESET_PRIOR.format(name=args.params)] if ran_nonlinear and not args.params_file else []
+def _with_prior_warning(args: argparse.Namespace, ran_nonlinear: bool, out: dict, text: str) -> str:
+    """``text`` and ``out["warnings"]`` (appended to, in place) with :data:`PRESET_PRIOR` when a
+    nonlinear fit ran without ``--params-file``; the text returned."""
+    if not ran_nonlinear or args.params_file:
+        return text
+    warning = PRESET_PRIOR.format(name=args.params)
+    out["warnings"] = [*out.get("warnings", []), warning]
+    return f"{text}\nwarning: {warning}"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -138,11 +143,7 @@ def _identify(args: argparse.Namespace) -> int:
             raise CliError(f"--save-params: the {args.method} fit gives no parameter set")
         save_json(report.params, args.save_params)
     out = {"log": str(path), "cylinder": args.cylinder, **report.to_dict()}
-    text = report.summary()
-    for warning in _prior_warnings(args, args.method == "nonlinear"):
-        out["warnings"] = [*out.get("warnings", []), warning]
-        text += f"\nwarning: {warning}"
-    emit(args, out, text)
+    emit(args, out, _with_prior_warning(args, args.method == "nonlinear", out, report.summary()))
     if args.plot:
         _plot_log(args.plot, log, report)
     return 0 if report.identified else NOT_IDENTIFIED
@@ -189,11 +190,8 @@ def _auto(args: argparse.Namespace, path: Path, log, params, cylinders) -> int:
             "cylinders": [{"cylinder": i + 1, **r.to_dict()} for i, r in zip(cylinders, results)],
         }
         text = "\n".join(f"cylinder {i + 1}\n{r.summary()}" for i, r in zip(cylinders, results))
-    prior = _prior_warnings(args, any(s.method == "nonlinear" for r in results for s in r.stages))
-    if prior:
-        out["warnings"] = prior
-        text += "".join(f"\nwarning: {w}" for w in prior)
-    emit(args, out, text)
+    ran_nonlinear = any(s.method == "nonlinear" for r in results for s in r.stages)
+    emit(args, out, _with_prior_warning(args, ran_nonlinear, out, text))
     if args.plot:
         _plot_log(args.plot, log.cylinder(cylinders[0]), results[0].stages[-1])
     return 0 if identified else NOT_IDENTIFIED
