@@ -25,6 +25,16 @@ NEWTON_TOL = 1.0e-6
 """The twin's Newton tolerance per step (msplab.twin._RESIDUAL_TOL: m, m/s, bar)."""
 
 
+def _lift(act):
+    """What the supply lifts extending, N: F_L < (P_s - P_atm) A_A (test_a_load_the_supply_cannot_lift_...)."""
+    return (act.P_supply - act.P_atm) * act.area_A
+
+
+def _loaded(act, share):
+    """``act`` whose load (F_load and the load mass's weight) is ``share`` times :func:`_lift`."""
+    return dataclasses.replace(act, F_load=share * _lift(act) - act.mass_load * G)
+
+
 def _states(gain):
     return (("ext", gain.extending), ("ret", gain.retracting))
 
@@ -93,9 +103,9 @@ def test_a_load_the_supply_cannot_lift_has_no_steady_state(thesis):
     # F_L < (P_s - P_atm) A_A: past that no steady state (an error that says so); at 99 % of it the
     # steady state has p_A within 1 % of the gauge supply of P_s and balances the forces.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
+    lift = _lift(act)
     for share in (1.01, 0.99):
-        load = dataclasses.replace(act, F_load=share * lift - act.mass_load * G)
+        load = _loaded(act, share)
         if share > 1:
             # the iterates end with the logistic pressures at its limits: p_A at supply, p_B at atmosphere
             with pytest.raises(NoSteadyState, match=r"at u_valve = 6.09 V Newton found no steady state from \+0.3 m/s "
@@ -113,7 +123,7 @@ def test_a_stuck_piston_is_no_steady_state(thesis):
     # 5 N short of the lift (below the static 19 N), Newton from 1 cm/s lands on the sticking law's
     # root: v ~ 1e-10 m/s, p_A at the supply less the leak's drop; the error says the piston sticks.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
+    lift = _lift(act)
     stuck = dataclasses.replace(act, F_load=lift - 5.0 - act.mass_load * G)
     with pytest.raises(NoSteadyState, match=r"6.09 V the zero-rate state is the piston stuck \(v [0-9.e+-]+ m/s, p_A [0-9.e+]+ Pa, "
                                             r"p_B [0-9.e+]+ Pa, residual [0-9.e+-]+: the sticking law's .* inside the friction clamp's "
@@ -126,7 +136,7 @@ def test_newton_ending_off_a_root_is_no_steady_state(thesis):
     # Newton from 0.3 m/s ends at a finite velocity with residuals far above its tolerance (measured
     # 0.65); that point is no zero of the rates and must not be returned as a state.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
+    lift = _lift(act)
     stiff = dataclasses.replace(act, F_coulomb=2 * lift, F_static=2 * lift)
     with pytest.raises(NoSteadyState, match=r"Newton found no steady state from \+0.3 m/s \(v [0-9.e+-]+ m/s") as err:
         steady_state(stiff, 6.09, 0.3, friction="smooth")
@@ -143,7 +153,7 @@ def test_newton_stopped_at_its_iteration_limit_is_no_steady_state(thesis):
     # 100) and stops at its 100-iteration limit (CasADi's max_iteration_reached): that is an error
     # saying Newton found no steady state, with its end point, not CasADi's own RuntimeError.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
+    lift = _lift(act)
     u_valve = 5.0 + act.u_null - act.u_overlap - 0.01
     s = steady_state(act, u_valve, -0.01)
     limit = act.F_coulomb + (act.F_static - act.F_coulomb) * np.exp(-((s.velocity / act.v_stribeck) ** 2))
@@ -161,7 +171,7 @@ def test_the_friction_law_is_the_one_asked_for(thesis):
     # forces (5.16) with Brown & McPhee's F_f = F_df tanh(10 v/v_s) + (F_sf - F_df) z / (z^2/4 + 3/4)^2,
     # z = v/v_s (msplab.models.piston), to 1e-6 of the lift, and not with the stick-slip limit.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
+    lift = _lift(act)
     s = steady_kv(thesis, u=0.07, friction="smooth").extending
     z = s.velocity / act.v_stribeck
     laws = {
@@ -273,8 +283,7 @@ def test_offsets_of_other_valves(thesis):
 def test_offset_errors_say_why(thesis):
     act = thesis.actuator
     # A load past what the supply lifts: no voltage slides it out; every start named.
-    lift = (act.P_supply - act.P_atm) * act.area_A
-    load = dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G)
+    load = _loaded(act, 1.01)
     # The last start's iterates end with the logistic pressures at their limits (p_A at supply, p_B at
     # atmosphere), as steady_state's do there.
     with pytest.raises(NoSteadyState, match=r"no valve voltage found at which the model slides steadily at \+0.025 m/s "
@@ -306,8 +315,7 @@ def test_gain_errors_name_the_direction(thesis):
     # A load past the lift stops the extending step; an offset that puts the retracting step on the
     # valve's null (u_null = 0: 5 - (-0.5) - 0.5 = 5 V exactly) stops that one.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
-    load = dataclasses.replace(thesis, actuator=dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G))
+    load = dataclasses.replace(thesis, actuator=_loaded(act, 1.01))
     with pytest.raises(NoSteadyState, match=r"^extending \(u = 0.5 V past the offset 0.59 V\): at u_valve = 6.09 V Newton found no steady state"):
         steady_kv(load)
     centred = dataclasses.replace(thesis, actuator=dataclasses.replace(act, u_null=0.0))
@@ -319,8 +327,7 @@ def test_failed_solves_print_nothing(thesis, capfd):
     # Newton's NaN iterates (a load past the lift) are refused by the checks; CasADi's evaluation
     # warnings would only repeat them on stderr, once per iteration.
     act = thesis.actuator
-    lift = (act.P_supply - act.P_atm) * act.area_A
-    load = dataclasses.replace(act, F_load=1.01 * lift - act.mass_load * G)
+    load = _loaded(act, 1.01)
     with pytest.raises(NoSteadyState):
         steady_state(load, 6.09, 0.3)
     assert capfd.readouterr() == ("", "")
